@@ -1,0 +1,1 @@
+"""calibration (installed as xcontrol.calibration)."""

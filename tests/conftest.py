@@ -1,0 +1,20 @@
+"""Shared fixtures. Real human motion lives in ../shared/data beside the clone (CI has it, a
+user's clone does not): tests that need it skip with a reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """``../shared/data``, or skip when this clone has no ../shared beside it."""
+    path = SHARED / "data"
+    if not path.is_dir():
+        pytest.skip(f"real motion data not found at {path} (only CI and developers have ../shared)")
+    return path

@@ -1,0 +1,5 @@
+import sys
+
+from xcontrol.cli import main
+
+sys.exit(main())

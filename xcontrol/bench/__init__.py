@@ -1,0 +1,1 @@
+"""Benchmarks behind ``xcontrol bench``: one module per target."""

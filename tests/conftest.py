@@ -8,6 +8,16 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def pytest_configure(config):
+    """One torch thread: the suite shares a 2-core machine, and oversubscribed threads make
+    small training steps an order of magnitude slower."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover
+        return
+    torch.set_num_threads(1)
 SHARED = REPO.parent / "shared"
 
 

@@ -87,14 +87,19 @@ class RobotModel:
 
     @cached_property
     def arm_lengths(self) -> dict[str, tuple[float, float]]:
-        """Per arm segment: (upper arm, forearm) length [m] at the home pose."""
-        kp = self.keypoints_single(self.home)
+        """Per arm segment: (upper arm, forearm) length [m], the largest keypoint distance over
+        home and 512 seeded uniform samples (where the wrist keypoint sits beyond a wrist joint,
+        the distance depends on the pose; the largest is the straight limb)."""
+        q = np.vstack([self.home[None],
+                       self.sample(512, torch.Generator().manual_seed(0)).double().numpy()])
         idx = {n: i for i, n in enumerate(self.keypoint_names)}
+        kp = np.stack([self.keypoints_single(qq) for qq in q])
         out = {}
         for seg in self.segment_names:
             if seg in ARM_KEYPOINTS:
-                s, e, w = (kp[idx[k]] for k in ARM_KEYPOINTS[seg])
-                out[seg] = (float(np.linalg.norm(e - s)), float(np.linalg.norm(w - e)))
+                s, e, w = (kp[:, idx[k]] for k in ARM_KEYPOINTS[seg])
+                out[seg] = (float(np.linalg.norm(e - s, axis=-1).max()),
+                            float(np.linalg.norm(w - e, axis=-1).max()))
         return out
 
     @cached_property
@@ -182,6 +187,18 @@ class RobotModel:
         self._fk_steps = [(i, int(parent[i])) for i in range(n) if parent[i] >= 0]
         self._fk_kp = [link_index[link] for link in links]
 
+    def _world_single(self, q: np.ndarray) -> list[np.ndarray]:
+        """(4, 4) pose of every link of the pruned tree in the origin link's frame."""
+        qm = np.asarray(q, dtype=np.float64)[self._fk_qidx]
+        u = np.where(self._fk_rev, np.sin(qm), qm)
+        w = np.where(self._fk_rev, 1.0 - np.cos(qm), 0.0)
+        local = self._fk_A.copy()
+        local[self._fk_movable] += u[:, None, None] * self._fk_Bm + w[:, None, None] * self._fk_Cm
+        world = list(local)
+        for i, p in self._fk_steps:
+            world[i] = world[p] @ world[i]
+        return world
+
     def keypoints_single(self, q: np.ndarray) -> np.ndarray:
         """Keypoints of one pose, numpy float64, for the real-time path.
 
@@ -191,16 +208,18 @@ class RobotModel:
         Returns:
             (K_r, 3) keypoints [m] in the body frame, :attr:`keypoint_names` order.
         """
-        qm = np.asarray(q, dtype=np.float64)[self._fk_qidx]
-        u = np.where(self._fk_rev, np.sin(qm), qm)
-        w = np.where(self._fk_rev, 1.0 - np.cos(qm), 0.0)
-        local = self._fk_A.copy()
-        local[self._fk_movable] += u[:, None, None] * self._fk_Bm + w[:, None, None] * self._fk_Cm
-        world = list(local)
-        for i, p in self._fk_steps:
-            world[i] = world[p] @ world[i]
+        world = self._world_single(q)
         pos = np.array([world[k][:3, 3] if k >= 0 else _ZERO3 for k in self._fk_kp])
         return pos @ self._R_body
+
+    def skeleton_single(self, q: np.ndarray) -> tuple[np.ndarray, list[int]]:
+        """All links of the pruned tree for drawing: ``(positions (N+1, 3) [m] body frame,
+        parents)``; index 0 is the origin link, ``parents[i]`` is the index of link i's parent
+        (-1 for the origin)."""
+        world = self._world_single(q)
+        pos = np.vstack([np.zeros(3)] + [T[:3, 3] for T in world]) @ self._R_body
+        parents = [-1] + [p + 1 for p in self._fk_parent]
+        return pos, parents
 
     def ee_single(self, q: np.ndarray, segment: str) -> np.ndarray:
         """(3,) end-effector (wrist keypoint) of arm ``segment`` [m] in the body frame."""

@@ -32,7 +32,7 @@ ROBOT_PATH_ENV = "XCONTROL_ROBOT_PATH"
 
 _TOP_KEYS = {"name", "description", "urdf", "body_frame", "segments", "keypoints", "home",
              "fixed_joints", "limits", "workspace", "gripper", "notes"}
-_LIMIT_KEYS = {"position_margin", "position_margin_source", "continuous_range",
+_LIMIT_KEYS = {"position_margin", "position_margin_source", "position_margin_per_joint", "continuous_range",
                "continuous_range_source", "velocity_scale", "velocity_source", "acceleration",
                "jerk", "overrides"}
 _OVERRIDE_KEYS = {"lower", "upper", "velocity", "acceleration", "jerk", "source"}
@@ -127,7 +127,7 @@ def _resolve_urdf(spec: Any, where: str) -> Path:
     if "file" in spec:
         f = Path(str(spec["file"]))
         candidates = [f] if f.is_absolute() else [
-            Path(str(importlib.resources.files("xcontrol"))) / "robots" / "urdf" / f,
+            Path(str(importlib.resources.files("xcontrol"))) / "robots" / "descriptions" / f,
             Path(where.split(":")[0]).parent / f]
         for c in candidates:
             if c.is_file():
@@ -316,6 +316,14 @@ def _build_limits(spec: Any, urdf: UrdfModel, names: tuple[str, ...], where: str
     margin = _number(spec["position_margin"], f"{where}.position_margin")
     if margin < 0:
         raise RobotModelError(f"{where}.position_margin must be >= 0 [rad], got {margin}")
+    margins = np.full(len(names), margin)
+    for jn, value in (spec.get("position_margin_per_joint") or {}).items():
+        if jn not in names:
+            raise RobotModelError(f"{where}.position_margin_per_joint: unknown joint {jn!r}; "
+                                  f"commanded joints: {', '.join(names)}")
+        margins[names.index(jn)] = _number(value, f"{where}.position_margin_per_joint.{jn}")
+    if (margins < 0).any():
+        raise RobotModelError(f"{where}: position margins must be >= 0 [rad]")
     cont = _number(spec.get("continuous_range", math.pi), f"{where}.continuous_range")
     vscale = _number(spec.get("velocity_scale", 1.0), f"{where}.velocity_scale")
     if not 0 < vscale <= 1:
@@ -359,7 +367,7 @@ def _build_limits(spec: Any, urdf: UrdfModel, names: tuple[str, ...], where: str
             jerk[i] = _number(ov["jerk"], f"{w}.jerk")
         override_sources.append(f"{jn}: {ov['source']}")
     sources = {
-        "position": f"URDF {urdf.path} minus margin {margin} "
+        "position": f"URDF {urdf.path} minus margin {margin} (per joint where listed) "
                     f"({spec.get('position_margin_source', 'no source given')})",
         "velocity": f"URDF x {vscale} ({spec.get('velocity_source', 'URDF velocity limits')})",
         "acceleration": acc_src,
@@ -368,7 +376,7 @@ def _build_limits(spec: Any, urdf: UrdfModel, names: tuple[str, ...], where: str
     if override_sources:
         sources["overrides"] = "; ".join(override_sources)
     try:
-        return JointLimits(names=names, lower=hw_lo + margin, upper=hw_hi - margin,
+        return JointLimits(names=names, lower=hw_lo + margins, upper=hw_hi - margins,
                            velocity=hw_vel * vscale, acceleration=acc, jerk=jerk,
                            hardware_lower=hw_lo, hardware_upper=hw_hi, hardware_velocity=hw_vel,
                            sources=sources)

@@ -1,0 +1,147 @@
+"""Training the latent space on tiny configs: real behaviour, in seconds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from xcontrol.errors import CheckpointError, ConfigError
+from xcontrol.model.checkpoint import load_checkpoint
+from xcontrol.retarget.latent import LatentRetargeter
+from xcontrol.training.config import (
+    AdaptConfig,
+    BatchConfig,
+    EvalConfig,
+    LossConfig,
+    ModelConfig,
+    TrainConfig,
+    load_train_config,
+)
+from xcontrol.training.data import HumanData, featurize
+from xcontrol.training.latent import LatentTrainer, add_robot, robot_spec, train_latent
+from xcontrol.training.progress import Progress
+
+_BATCH = BatchConfig(human=96, robot=96, triplets=256, temporal=32)
+_MODEL = ModelConfig(hidden=48, layers=3)
+
+
+class _Quiet:
+    def write(self, s):
+        pass
+
+    def flush(self):
+        pass
+
+
+def _cfg(steps: int, **kw) -> TrainConfig:
+    return TrainConfig(robots=("tiago_dual", "kinova_gen3"), steps=steps, checkpoint_every=steps,
+                       batch=_BATCH, model=_MODEL, eval=EvalConfig(every=steps, poses=64),
+                       loss=LossConfig(fk_consistency=1.0), **kw)
+
+
+def _progress(total: int) -> Progress:
+    return Progress(total, stream=_Quiet())
+
+
+def test_training_lowers_every_loss():
+    from xcontrol.model.latent import LatentSpaceModel
+    from xcontrol.representation.features import BODY_DIM
+    from xcontrol.robots.catalog import load_robot
+
+    torch.manual_seed(0)
+    cfg = _cfg(80)
+    robots = {n: load_robot(n) for n in cfg.robots}
+    model = LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
+                             hidden=48, layers=3)
+    trainer = LatentTrainer(model, robots, list(cfg.robots), cfg, HumanData(cfg.human_data, 0))
+    history = [trainer.step() for _ in range(cfg.steps)]
+    for key in ("triplet", "rec", "ltc", "temp", "fkc", "total"):
+        first = np.mean([h[key] for h in history[:10]])
+        last = np.mean([h[key] for h in history[-10:]])
+        assert last < first, f"{key}: {first:.4f} -> {last:.4f}"
+    ev = trainer.evaluate()
+    assert set(ev) == {"tiago_dual", "kinova_gen3"}
+    assert all(np.isfinite(v["limb_deg"]) for v in ev.values())
+
+
+def test_checkpoint_round_trip_and_decoded_joints_inside_limits(tmp_path):
+    out = tmp_path / "ck.pt"
+    meta = train_latent(_cfg(6), out, progress=_progress(6))
+    assert meta["steps"] == 6 and set(meta["robots"]) == {"tiago_dual", "kinova_gen3"}
+    assert meta["config"]["robots"] == ["tiago_dual", "kinova_gen3"]
+    assert "heldout" in meta and "code_revision" in meta
+    rt = LatentRetargeter.from_checkpoint(out)
+    x = featurize(HumanData(_cfg(1).human_data, 5).poses(200)).flat
+    a = rt.human_to(x, ["tiago_dual", "kinova_gen3"])
+    b = LatentRetargeter.from_checkpoint(out).human_to(x, ["tiago_dual", "kinova_gen3"])
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+        lim = rt.robots[name].limits
+        assert (a[name] >= lim.lower - 1e-9).all() and (a[name] <= lim.upper + 1e-9).all()
+    # Huge latents (a policy can leave [-1, 1]) still decode inside the limits.
+    z = torch.full((4, rt.model.latent_dim), 50.0)
+    with torch.no_grad():
+        q = rt.model.decode_robot("kinova_gen3", z).double().numpy()
+    lim = rt.robots["kinova_gen3"].limits
+    assert (q >= lim.lower - 1e-9).all() and (q <= lim.upper + 1e-9).all()
+
+
+def test_existing_checkpoint_is_never_overwritten_without_force(tmp_path):
+    out = tmp_path / "ck.pt"
+    out.write_bytes(b"user data")
+    with pytest.raises(CheckpointError, match="already exists; pass --force"):
+        train_latent(_cfg(2), out, progress=_progress(2))
+    assert out.read_bytes() == b"user data"
+
+
+def test_resume_continues_from_the_saved_step(tmp_path):
+    out = tmp_path / "ck.pt"
+    train_latent(_cfg(4), out, progress=_progress(4))
+    meta = train_latent(_cfg(7), out, resume=True, progress=_progress(7))
+    assert meta["steps"] == 7
+
+
+def test_add_robot_trains_only_the_new_embedding(tmp_path):
+    base = tmp_path / "base.pt"
+    train_latent(_cfg(4), base, progress=_progress(4))
+    before, _ = load_checkpoint(base, kind="latent")
+    out = tmp_path / "plus.pt"
+    cfg = AdaptConfig(steps=5, batch=_BATCH, eval=EvalConfig(every=5, poses=64),
+                      loss=LossConfig(fk_consistency=1.0))
+    meta = add_robot(base, "panda", out, cfg, progress=_progress(5))
+    after, _ = load_checkpoint(out, kind="latent")
+    assert "panda" in after.robot_names and "panda" in meta["robots"]
+    sa, sb = before.state_dict(), after.state_dict()
+    for key, value in sa.items():
+        assert torch.equal(value, sb[key]), f"{key} changed during add-robot"
+    new = [k for k in sb if k not in sa]
+    assert new and all("panda" in k for k in new)
+    with pytest.raises(CheckpointError, match="already has robot 'panda'"):
+        add_robot(out, "panda", tmp_path / "again.pt", cfg, progress=_progress(5))
+    with pytest.raises(CheckpointError, match="is the input checkpoint"):
+        add_robot(base, "panda", base, cfg, progress=_progress(5))
+
+
+def test_train_config_errors_name_file_and_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robots: [tiago_dual]\nloss: {margn: 0.1}\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: loss: unknown key\(s\) 'margn'"):
+        load_train_config(bad)
+    bad.write_text("robots: [tiago_dual]\nbatch: {human: many}\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: batch\.human: expected an integer"):
+        load_train_config(bad)
+    bad.write_text("robots: [tiago_dual]\nhuman_data: {bvh: [missing.bvh]}\n")
+    with pytest.raises(ConfigError, match="missing.bvh does not exist"):
+        load_train_config(bad)
+
+
+def test_shipped_training_configs_load():
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "configs" / "train"
+    files = sorted(folder.glob("*.yaml"))
+    assert files, "no training configs shipped"
+    for f in files:
+        cfg = load_train_config(f)
+        assert cfg.robots

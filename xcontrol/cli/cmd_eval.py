@@ -1,0 +1,70 @@
+"""``xcontrol eval retarget`` (Table I metrics) and ``xcontrol eval reach`` (goal reaching).
+
+    xcontrol eval retarget --motion ../shared/data/cmu_mocap/131_01_scaled.bvh \
+        --targets tiago_dual,kinova_gen3 --method latent --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate retargeting (Table I) or goal reaching")
+    ev = p.add_subparsers(dest="what", metavar="WHAT", required=True)
+    r = ev.add_parser("retarget", help="RS, limb angle, NDS, NVS and time per source/target pair")
+    r.add_argument("--motion", required=True, nargs="+", type=Path, help="human motion files")
+    r.add_argument("--targets", required=True, help="comma-separated target robots")
+    r.add_argument("--source", default="human", help="human (default) or a robot name")
+    r.add_argument("--method", default="latent", help="latent, ik, or latent,ik for both")
+    r.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
+    r.add_argument("--stride", type=int, default=1, help="use every N-th frame")
+    r.add_argument("--max-frames", type=int, default=0, help="cap frames per motion (0 = all)")
+    r.add_argument("--ik-iters", type=int, default=20, help="L-BFGS iterations per IK frame")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=run_retarget)
+    try:
+        from xcontrol.evaluation import reach as _reach
+    except ImportError:  # the policy evaluation is optional until stage 2 is installed
+        return
+    _reach.add_parser(ev)
+
+
+def run_retarget(args: argparse.Namespace) -> int:
+    from xcontrol.errors import XControlError
+    from xcontrol.evaluation.retarget import aggregate, evaluate_pair, format_table
+    from xcontrol.human.io import load_motion
+    from xcontrol.retarget.latent import LatentRetargeter
+
+    targets = [t for t in args.targets.split(",") if t]
+    methods = [m for m in args.method.split(",") if m]
+    for m in methods:
+        if m not in ("latent", "ik"):
+            raise XControlError(f"--method: unknown method {m!r}; use latent, ik or latent,ik")
+    needs_latent = "latent" in methods or args.source != "human"
+    need = tuple(targets) + (() if args.source == "human" else (args.source,))
+    latent = LatentRetargeter.from_checkpoint(args.checkpoint, require_robots=need) \
+        if needs_latent else None
+    rows = []
+    for path in args.motion:
+        motion = load_motion(path)
+        stop = motion.frames if args.max_frames <= 0 else min(motion.frames,
+                                                              args.max_frames * args.stride)
+        motion = motion.slice(0, stop)
+        if args.stride > 1:
+            motion = motion.resample(motion.fps / args.stride)
+        for target in targets:
+            for method in methods:
+                rows.append(evaluate_pair(motion, args.source, target, method, latent,
+                                          ik_iters=args.ik_iters))
+    results = aggregate(rows)
+    if args.json:
+        out = {"checkpoint": str(getattr(latent, "path", "")) if latent else None,
+               "results": results, "per_motion": [r.to_dict() for r in rows]}
+        sys.stdout.write(json.dumps(out, indent=2) + "\n")
+    else:
+        sys.stdout.write(format_table(results) + "\n")
+    return 0

@@ -1,0 +1,1 @@
+"""Evaluation: retargeting quality (the paper Table I metrics) and goal reaching."""

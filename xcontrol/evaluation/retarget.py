@@ -1,0 +1,128 @@
+"""``xcontrol eval retarget``: the paper's Table I metrics per source/target pair.
+
+For a human source, each motion's keypoints give the reference features; for a robot source,
+the source motion is the latent retargeting of the human clip to that robot (as in the paper),
+and its FK gives the reference. The target's joints (latent model or IK baseline) go through FK
+and the metrics compare the two feature sets over the segments both have:
+RS (Eq. 1), mean limb angle [deg], NDS [arm lengths], NVS [arm lengths/s at the motion's frame
+rate] and the retargeting time per frame [ms].
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from xcontrol.errors import XControlError
+from xcontrol.human.motion import Motion
+from xcontrol.representation import metrics
+from xcontrol.representation.features import SegmentFeatures
+from xcontrol.retarget.ik import IKRetargeter
+from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
+from xcontrol.robots.catalog import load_robot
+
+
+@dataclass
+class RetargetRow:
+    motion: str
+    source: str
+    target: str
+    method: str
+    frames: int
+    fps: float
+    rs: float
+    limb_deg: float
+    nds: float
+    nvs: float
+    ms_per_frame: float
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k in ("rs", "limb_deg", "nds", "nvs", "ms_per_frame"):
+            d[k] = round(float(d[k]), 5)
+        return d
+
+
+def _robot_features(name: str, q: np.ndarray) -> dict[str, SegmentFeatures]:
+    model = load_robot(name, dtype=torch.float64)
+    with torch.no_grad():
+        return model.features(torch.as_tensor(q, dtype=torch.float64))
+
+
+def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFeatures]:
+    return {s: f for s, f in feats.items() if s in segments}
+
+
+def evaluate_pair(motion: Motion, source: str, target: str, method: str,
+                  latent: LatentRetargeter | None, ik_iters: int = 20) -> RetargetRow:
+    """One row of the table: ``motion`` from ``source`` (``human`` or a robot) to ``target``."""
+    tgt = load_robot(target, dtype=torch.float64)
+    if source == "human":
+        flat, ref = human_motion_features(motion.keypoints, motion.names, tgt.segment_names,
+                                          motion.source)
+        src_q = None
+    else:
+        if latent is None:
+            raise XControlError("a robot source needs a latent checkpoint for its source motion")
+        src_model = load_robot(source, dtype=torch.float64)
+        flat, _ = human_motion_features(motion.keypoints, motion.names, src_model.segment_names,
+                                        motion.source)
+        src_q = latent.human_to(flat, [source])[source]
+        ref = _robot_features(source, src_q)
+    ref = _subset(ref, tgt.segment_names)
+    if not ref:
+        raise XControlError(f"{source} and {target} share no segment")
+    frames = motion.frames
+    t0 = time.perf_counter()
+    if method == "latent":
+        if latent is None:
+            raise XControlError("method latent needs a checkpoint")
+        # Per-frame calls, as the real-time path runs them.
+        q = np.empty((frames, tgt.dof))
+        for i in range(frames):
+            if src_q is None:
+                q[i] = latent.human_to(flat[i:i + 1], [target])[target][0]
+            else:
+                q[i] = latent.robot_to(source, src_q[i:i + 1], [target])[target][0]
+    elif method == "ik":
+        q = IKRetargeter(tgt, iters=ik_iters).solve_sequence(ref)
+    else:
+        raise XControlError(f"unknown method {method!r}; use latent or ik")
+    elapsed = time.perf_counter() - t0
+    out = _robot_features(target, q)
+    return RetargetRow(
+        motion=motion.source, source=source, target=target, method=method, frames=frames,
+        fps=motion.fps, rs=metrics.rs(ref, out), limb_deg=metrics.limb_angle_deg(ref, out),
+        nds=metrics.nds(ref, out), nvs=metrics.nvs(ref, out, motion.fps),
+        ms_per_frame=1e3 * elapsed / frames)
+
+
+def aggregate(rows: list[RetargetRow]) -> list[dict]:
+    """Frame-weighted mean of the rows of each (source, target, method) over the motions."""
+    groups: dict[tuple[str, str, str], list[RetargetRow]] = {}
+    for r in rows:
+        groups.setdefault((r.source, r.target, r.method), []).append(r)
+    out = []
+    for (source, target, method), rs in groups.items():
+        w = np.array([r.frames for r in rs], dtype=np.float64)
+        avg = {k: float(np.average([getattr(r, k) for r in rs], weights=w))
+               for k in ("rs", "limb_deg", "nds", "nvs", "ms_per_frame")}
+        out.append({"source": source, "target": target, "method": method,
+                    "motions": [r.motion for r in rs], "frames": int(w.sum()),
+                    **{k: round(v, 5) for k, v in avg.items()}})
+    return out
+
+
+def format_table(results: list[dict]) -> str:
+    """Table I layout: one line per (source, target, method)."""
+    head = (f"{'source':<12} {'target':<12} {'method':<8} {'frames':>6} {'RS':>8} "
+            f"{'limb deg':>9} {'NDS':>8} {'NVS (1/s)':>10} {'ms/frame':>9}")
+    lines = [head, "-" * len(head)]
+    for r in results:
+        lines.append(f"{r['source']:<12} {r['target']:<12} {r['method']:<8} {r['frames']:>6} "
+                     f"{r['rs']:>8.4f} {r['limb_deg']:>9.3f} {r['nds']:>8.4f} "
+                     f"{r['nvs']:>10.4f} {r['ms_per_frame']:>9.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,75 @@
+"""The per-frame IK-optimization baseline (what optimization retargeters do).
+
+For each frame, minimize the paper's similarity ``sum_k S_k(source, FK(q))`` over the target's
+segments, over joints ``q`` within the limits (parametrized as ``q = mid + half * tanh(u)``), with
+L-BFGS and differentiable FK, warm-started from the previous frame's solution. It is the
+quality and speed reference for the latent model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from xcontrol.representation.features import SegmentFeatures
+from xcontrol.representation.metrics import similarity
+from xcontrol.robots.model import RobotModel
+
+
+class IKRetargeter:
+    """Per-frame optimization of S_k for one robot.
+
+    Args:
+        robot: Target robot (its FK dtype is used; float64 recommended).
+        omega: Weight of the EE term for arms (as in training, paper: 1.0).
+        iters_first: L-BFGS iterations for the first frame (started from home).
+        iters: L-BFGS iterations for each later frame (warm-started).
+    """
+
+    def __init__(self, robot: RobotModel, omega: float = 1.0, iters_first: int = 100,
+                 iters: int = 20) -> None:
+        self.robot, self.omega = robot, omega
+        self.iters_first, self.iters = iters_first, iters
+        dt = robot.dtype
+        lo = torch.tensor(robot.limits.lower, dtype=dt)
+        hi = torch.tensor(robot.limits.upper, dtype=dt)
+        self.mid, self.half = (hi + lo) / 2, (hi - lo) / 2 * (1 - 1e-6)
+
+    def _q(self, u: torch.Tensor) -> torch.Tensor:
+        return self.mid + self.half * torch.tanh(u)
+
+    def _u(self, q: np.ndarray) -> torch.Tensor:
+        x = (torch.as_tensor(q, dtype=self.mid.dtype) - self.mid) / self.half
+        return torch.atanh(x.clamp(-0.999999, 0.999999))
+
+    def solve_frame(self, target: dict[str, SegmentFeatures], q0: np.ndarray, iters: int
+                    ) -> np.ndarray:
+        """Joints (dof,) minimizing S for one frame's features (batch of one)."""
+        u = self._u(q0)[None].clone().requires_grad_(True)
+        opt = torch.optim.LBFGS([u], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe",
+                                tolerance_grad=1e-9, tolerance_change=1e-12)
+        segs = self.robot.segment_names
+
+        def closure() -> torch.Tensor:
+            opt.zero_grad()
+            feats = self.robot.features(self._q(u))
+            loss = sum(similarity(target, feats, s, self.omega).sum() for s in segs)
+            loss.backward()
+            return loss
+
+        opt.step(closure)
+        return self._q(u.detach())[0].double().numpy()
+
+    def solve_sequence(self, target: dict[str, SegmentFeatures]) -> np.ndarray:
+        """(T, dof) joints for T frames of target features, warm-started frame to frame."""
+        frames = next(iter(target.values())).quats.shape[0]
+        dt = self.mid.dtype
+        out = np.empty((frames, self.robot.dof))
+        q = np.asarray(self.robot.home, dtype=np.float64)
+        for t in range(frames):
+            f_t = {s: SegmentFeatures(quats=f.quats[t:t + 1].to(dt), dirs=f.dirs[t:t + 1].to(dt),
+                                      ee=None if f.ee is None else f.ee[t:t + 1].to(dt))
+                   for s, f in target.items() if s in self.robot.segment_names}
+            q = self.solve_frame(f_t, q, self.iters_first if t == 0 else self.iters)
+            out[t] = q
+        return out

@@ -1,0 +1,173 @@
+"""Retargeting through the latent space: human poses or robot joints -> any robot's joints.
+
+Python API::
+
+    from xcontrol.retarget.latent import LatentRetargeter
+    rt = LatentRetargeter.from_checkpoint()            # the default checkpoint
+    traj = rt.retarget_motion(load_motion("clip.bvh"), "tiago_dual")
+
+Human poses enter as world keypoints (z up) [m]; their segment features are computed in the
+body frame (:mod:`xcontrol.representation.features`). A human motion needs the keypoints of the
+segments the target robot has (plus the hips or shoulders for the body frame); segments the
+target lacks are filled with a standing pose when the motion lacks them.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from xcontrol.errors import CheckpointError, MotionFormatError
+from xcontrol.human.motion import Motion
+from xcontrol.model.latent import LatentSpaceModel
+from xcontrol.representation.features import (
+    SEGMENT_SLICES,
+    BODY_DIM,
+    SegmentFeatures,
+    body_features,
+    human_body_frame,
+    to_body_frame,
+)
+from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS, required_keypoints
+from xcontrol.retarget.trajectory import JointTrajectory
+from xcontrol.robots.catalog import load_robot
+from xcontrol.robots.model import RobotModel
+
+
+def default_checkpoint() -> Path:
+    """The latent checkpoint shipped with xcontrol (used when ``--checkpoint`` is omitted)."""
+    from importlib.resources import files
+
+    return Path(str(files("xcontrol"))) / "assets" / "latent_default.pt"
+
+
+def _standing_features() -> torch.Tensor:
+    """(42,) features of the neutral standing pose: used for segments a motion lacks."""
+    kp = np.zeros((1, len(KEYPOINTS), 3))
+    pos = {"pelvis": (0, 0, 1.0), "neck": (0, 0, 1.5), "l_shoulder": (0, 0.18, 1.45),
+           "l_elbow": (0, 0.2, 1.17), "l_wrist": (0.02, 0.2, 0.92), "r_shoulder": (0, -0.18, 1.45),
+           "r_elbow": (0, -0.2, 1.17), "r_wrist": (0.02, -0.2, 0.92), "l_hip": (0, 0.1, 0.95),
+           "l_knee": (0, 0.1, 0.52), "l_ankle": (0, 0.1, 0.1), "r_hip": (0, -0.1, 0.95),
+           "r_knee": (0, -0.1, 0.52), "r_ankle": (0, -0.1, 0.1)}
+    for i, k in enumerate(KEYPOINTS):
+        kp[0, i] = pos[k]
+    feats = body_features(torch.as_tensor(kp))
+    return torch.cat([feats[s].flat() for s in SEGMENTS], dim=-1)[0]
+
+
+_STANDING = _standing_features()
+
+
+def human_motion_features(world_kp: np.ndarray | torch.Tensor, names: tuple[str, ...],
+                          need_segments: tuple[str, ...], source: str = "motion"
+                          ) -> tuple[torch.Tensor, dict[str, SegmentFeatures]]:
+    """Features of human keypoints, tolerating segments that are not needed.
+
+    Args:
+        world_kp: (T, K, 3) [m] world z-up keypoints named ``names``.
+        names: Keypoint names of the K columns.
+        need_segments: Segments that must be present (those of the target robots).
+        source: For messages (the file name).
+
+    Returns:
+        ``(flat, feats)``: (T, 42) E_h input (missing segments filled with a standing pose) and
+        the per-segment features of the segments present.
+
+    Raises:
+        MotionFormatError: naming the missing keypoints.
+    """
+    need = set(required_keypoints(tuple(need_segments)))
+    missing = sorted(need - set(names), key=KEYPOINTS.index)
+    if missing:
+        raise MotionFormatError(f"{source}: missing keypoint(s) {', '.join(missing)} needed by "
+                                f"segment(s) {', '.join(need_segments)}")
+    kp = torch.tensor(np.asarray(world_kp, dtype=np.float64))
+    R, origin = human_body_frame(kp, names)
+    body = to_body_frame(kp, R, origin)
+    present = [s for s in SEGMENTS if set(required_keypoints((s,))) <= set(names)]
+    feats = body_features(body, tuple(present), names)
+    flat = _STANDING.to(torch.float64).repeat(kp.shape[0], 1)
+    for s in present:
+        flat[:, SEGMENT_SLICES[s]] = feats[s].flat()
+    return flat.to(torch.float32), feats
+
+
+class LatentRetargeter:
+    """Retarget with a trained :class:`LatentSpaceModel`.
+
+    Args:
+        model: The latent model (eval mode, CPU).
+        robots: Kinematic models by name; loaded from the catalog when omitted.
+    """
+
+    def __init__(self, model: LatentSpaceModel, robots: dict[str, RobotModel] | None = None
+                 ) -> None:
+        self.model = model.eval()
+        self.robots = robots or {n: load_robot(n) for n in model.robot_names}
+        if model.human_dim != BODY_DIM:
+            raise CheckpointError(f"latent model expects {model.human_dim} human features, "
+                                  f"this xcontrol computes {BODY_DIM}: a foreign checkpoint")
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path | None = None,
+                        require_robots: tuple[str, ...] = ()) -> LatentRetargeter:
+        """Load a latent checkpoint (default: :func:`default_checkpoint`)."""
+        from xcontrol.model.checkpoint import load_checkpoint
+
+        path = Path(path) if path is not None else default_checkpoint()
+        model, meta = load_checkpoint(path, kind="latent", require_robots=require_robots)
+        rt = cls(model)
+        rt.metadata = meta
+        rt.path = path
+        return rt
+
+    @torch.inference_mode()
+    def human_to(self, flat: torch.Tensor, targets: list[str]) -> dict[str, np.ndarray]:
+        """Joints of each target for (B, 42) human features: ``{target: (B, dof)}``."""
+        z = self.model.encode_human(flat)
+        out = self.model.retarget_all(z, targets)
+        return {k: v.double().numpy() for k, v in out.items()}
+
+    @torch.inference_mode()
+    def robot_to(self, source: str, q: np.ndarray, targets: list[str]) -> dict[str, np.ndarray]:
+        """Joints of each target for (B, dof_source) joints of robot ``source``."""
+        z = self.model.encode_robot(source, torch.as_tensor(q, dtype=torch.float32))
+        out = self.model.retarget_all(z, targets)
+        return {k: v.double().numpy() for k, v in out.items()}
+
+    def retarget_motion(self, motion: Motion, target: str) -> JointTrajectory:
+        """A human motion retargeted to ``target`` frame by frame."""
+        robot = self.robots[target]
+        flat, _ = human_motion_features(motion.keypoints, motion.names, robot.segment_names,
+                                        motion.source)
+        q = self.human_to(flat, [target])[target]
+        return JointTrajectory(robot=target, joint_names=robot.joint_names,
+                               t=motion.timestamps, q=q, source=motion.source, method="latent")
+
+    def retarget_trajectory(self, traj: JointTrajectory, target: str) -> JointTrajectory:
+        """A source robot's joint trajectory retargeted to ``target``."""
+        if traj.robot not in self.model.robot_names:
+            raise MotionFormatError(f"source robot {traj.robot!r} is not in the checkpoint; it has "
+                                    f"{', '.join(self.model.robot_names)}")
+        src = self.robots[traj.robot]
+        if tuple(traj.joint_names) != src.joint_names:
+            raise MotionFormatError(f"{traj.source}: joint names do not match robot "
+                                    f"{traj.robot}'s profile ({', '.join(src.joint_names)})")
+        q = self.robot_to(traj.robot, traj.q, [target])[target]
+        return JointTrajectory(robot=target, joint_names=self.robots[target].joint_names,
+                               t=traj.t, q=q, source=f"{traj.robot}:{traj.source}",
+                               method="latent")
+
+    def time_per_frame(self, flat: torch.Tensor, targets: list[str], repeats: int = 200
+                       ) -> float:
+        """Median time [s] to retarget one frame to all ``targets``."""
+        x = flat[:1]
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            self.human_to(x, targets)
+            times.append(time.perf_counter() - t0)
+        return float(np.median(times))

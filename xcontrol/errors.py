@@ -8,6 +8,8 @@ and a non-zero exit status, never a bare traceback.
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class XControlError(Exception):
     """Root of every error xcontrol raises on purpose."""
@@ -36,7 +38,7 @@ class SafetyViolation(XControlError):
         log: The last (state, command) records before the violation, newest last.
     """
 
-    def __init__(self, message: str, log: list | None = None) -> None:
+    def __init__(self, message: str, log: list[Any] | None = None) -> None:
         super().__init__(message)
         self.log = list(log or [])
 

@@ -39,7 +39,7 @@ class IKRetargeter:
         return self.mid + self.half * torch.tanh(u)
 
     def _u(self, q: np.ndarray) -> torch.Tensor:
-        x = (torch.as_tensor(q, dtype=self.mid.dtype) - self.mid) / self.half
+        x = (torch.tensor(np.asarray(q), dtype=self.mid.dtype) - self.mid) / self.half
         return torch.atanh(x.clamp(-0.999999, 0.999999))
 
     def solve_frame(self, target: dict[str, SegmentFeatures], q0: np.ndarray, iters: int

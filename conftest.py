@@ -1,4 +1,4 @@
-"""Shared fixtures. Real human motion lives in ../shared/data beside the clone (CI has it, a
+"""Shared pytest set-up for tests/ and sim_tests/. Real human motion lives in ../shared/data beside the clone (CI has it, a
 user's clone does not): tests that need it skip with a reason."""
 
 from __future__ import annotations
@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parent
+SHARED = REPO.parent / "shared"
 
 
 def pytest_configure(config):
@@ -18,7 +19,6 @@ def pytest_configure(config):
     except ImportError:  # pragma: no cover
         return
     torch.set_num_threads(1)
-SHARED = REPO.parent / "shared"
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,126 @@
+"""Retargeting: the latent path, the IK baseline, the CLI and the evaluation table."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from xcontrol.cli import main
+from xcontrol.errors import CheckpointError, MotionFormatError
+from xcontrol.human.motion import Motion
+from xcontrol.human.synthetic import reaching_motion
+from xcontrol.representation import metrics
+from xcontrol.representation.skeleton import KEYPOINTS
+from xcontrol.retarget.ik import IKRetargeter
+from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
+from xcontrol.retarget.trajectory import JointTrajectory
+from xcontrol.robots.catalog import load_robot
+from xcontrol.training.config import BatchConfig, EvalConfig, ModelConfig, TrainConfig
+from xcontrol.training.latent import train_latent
+from xcontrol.training.progress import Progress
+
+
+class _Quiet:
+    def write(self, s):
+        pass
+
+    def flush(self):
+        pass
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ck") / "tiny.pt"
+    cfg = TrainConfig(robots=("tiago_dual", "kinova_gen3"), steps=4, checkpoint_every=4,
+                      batch=BatchConfig(human=64, robot=64, triplets=128, temporal=16),
+                      model=ModelConfig(hidden=32, layers=3), eval=EvalConfig(every=4, poses=32))
+    train_latent(cfg, out, progress=Progress(4, stream=_Quiet()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def motion_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("m") / "reach.npz"
+    reaching_motion(2, fps=20.0, seed=3).slice(0, 30).save_npz(path)
+    return path
+
+
+def test_latent_retarget_motion_gives_joints_inside_limits(checkpoint):
+    rt = LatentRetargeter.from_checkpoint(checkpoint)
+    motion = reaching_motion(1, fps=20.0, seed=1)
+    traj = rt.retarget_motion(motion, "kinova_gen3")
+    lim = rt.robots["kinova_gen3"].limits
+    assert traj.q.shape == (motion.frames, 7)
+    assert (traj.q >= lim.lower - 1e-9).all() and (traj.q <= lim.upper + 1e-9).all()
+    np.testing.assert_allclose(traj.t, motion.timestamps)
+
+
+def test_ik_baseline_matches_the_human_better_than_the_home_pose():
+    robot = load_robot("kinova_gen3", dtype=torch.float64)
+    motion = reaching_motion(1, fps=10.0, seed=2).slice(0, 6)
+    _, feats = human_motion_features(motion.keypoints, motion.names, robot.segment_names)
+    feats = {s: f for s, f in feats.items() if s in robot.segment_names}
+    q = IKRetargeter(robot, iters_first=60, iters=15).solve_sequence(feats)
+    with torch.no_grad():
+        fit = robot.features(torch.tensor(q))
+        home = robot.features(torch.tensor(np.repeat(robot.home[None], len(q), 0)))
+    assert metrics.nds(feats, fit) < 0.5 * metrics.nds(feats, home)
+    assert metrics.limb_angle_deg(feats, fit) < metrics.limb_angle_deg(feats, home)
+    lim = robot.limits
+    assert (q >= lim.lower - 1e-9).all() and (q <= lim.upper + 1e-9).all()
+
+
+def test_motion_missing_required_keypoints_names_them():
+    names = tuple(k for k in KEYPOINTS if k not in ("r_elbow", "r_wrist"))
+    m = Motion(keypoints=np.zeros((3, len(names), 3)), names=names, fps=10.0, source="clip.bvh")
+    with pytest.raises(MotionFormatError, match=r"clip\.bvh: missing keypoint\(s\) r_elbow, "
+                                                r"r_wrist"):
+        human_motion_features(m.keypoints, m.names, ("RA",), m.source)
+
+
+def test_checkpoint_lacking_the_robot_names_file_and_robots(checkpoint):
+    with pytest.raises(CheckpointError, match=r"tiny\.pt.*lacks robot\(s\) g1.*tiago_dual"):
+        LatentRetargeter.from_checkpoint(checkpoint, require_robots=("g1",))
+
+
+def test_retarget_cli_writes_and_refuses_to_overwrite(checkpoint, motion_file, tmp_path, capsys):
+    out = tmp_path / "t.npz"
+    args = ["retarget", "--motion", str(motion_file), "--target", "tiago_dual",
+            "--checkpoint", str(checkpoint), "--out", str(out)]
+    assert main(args) == 0
+    traj = JointTrajectory.load(out)
+    assert traj.robot == "tiago_dual" and traj.frames == 30 and traj.method == "latent"
+    mtime = out.stat().st_mtime_ns
+    assert main(args) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert out.stat().st_mtime_ns == mtime
+    # Robot to robot: the TIAGo trajectory drives the Kinova.
+    out2 = tmp_path / "k.npz"
+    assert main(["retarget", "--motion", str(out), "--source", "tiago_dual", "--target",
+                 "kinova_gen3", "--checkpoint", str(checkpoint), "--out", str(out2)]) == 0
+    assert JointTrajectory.load(out2).q.shape == (30, 7)
+
+
+def test_eval_retarget_json_has_the_table_fields(checkpoint, motion_file, capsys):
+    assert main(["eval", "retarget", "--motion", str(motion_file), "--targets", "kinova_gen3",
+                 "--method", "latent,ik", "--checkpoint", str(checkpoint), "--max-frames", "5",
+                 "--ik-iters", "5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    rows = {r["method"]: r for r in out["results"]}
+    assert set(rows) == {"latent", "ik"}
+    for r in rows.values():
+        for key in ("source", "target", "frames", "rs", "limb_deg", "nds", "nvs", "ms_per_frame"):
+            assert key in r
+        assert r["frames"] == 5 and r["source"] == "human" and r["target"] == "kinova_gen3"
+    # The optimizer beats an untrained 4-step model on the metric it optimizes.
+    assert rows["ik"]["nds"] < rows["latent"]["nds"]
+
+
+def test_missing_checkpoint_file_is_named(tmp_path, motion_file, capsys):
+    missing = tmp_path / "nope.pt"
+    assert main(["retarget", "--motion", str(motion_file), "--target", "tiago_dual",
+                 "--checkpoint", str(missing), "--out", str(tmp_path / "x.npz")]) == 2
+    assert "nope.pt" in capsys.readouterr().err

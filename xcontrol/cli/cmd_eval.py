@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--stride", type=int, default=1, help="use every N-th frame")
     r.add_argument("--max-frames", type=int, default=0, help="cap frames per motion (0 = all)")
     r.add_argument("--ik-iters", type=int, default=20, help="L-BFGS iterations per IK frame")
+    r.add_argument("--threads", type=int, default=1,
+                   help="torch threads (1 is fastest for per-frame inference)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=run_retarget)
     try:
@@ -39,6 +41,9 @@ def run_retarget(args: argparse.Namespace) -> int:
     from xcontrol.human.io import load_motion
     from xcontrol.retarget.latent import LatentRetargeter
 
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
     targets = [t for t in args.targets.split(",") if t]
     methods = [m for m in args.method.split(",") if m]
     for m in methods:

@@ -126,7 +126,7 @@ def test_add_robot_trains_only_the_new_embedding(tmp_path):
 def test_train_config_errors_name_file_and_key(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("robots: [tiago_dual]\nloss: {margn: 0.1}\n")
-    with pytest.raises(ConfigError, match=r"bad\.yaml: loss: unknown key\(s\) 'margn'"):
+    with pytest.raises(ConfigError, match=r"bad\.yaml: loss: unknown key\(s\) margn"):
         load_train_config(bad)
     bad.write_text("robots: [tiago_dual]\nbatch: {human: many}\n")
     with pytest.raises(ConfigError, match=r"bad\.yaml: batch\.human: expected an integer"):
@@ -140,8 +140,8 @@ def test_shipped_training_configs_load():
     from pathlib import Path
 
     folder = Path(__file__).resolve().parents[1] / "configs" / "train"
-    files = sorted(folder.glob("*.yaml"))
-    assert files, "no training configs shipped"
+    files = [folder / "default.yaml", folder / "coupled.yaml"]
     for f in files:
         cfg = load_train_config(f)
-        assert cfg.robots
+        assert cfg.robots == ("tiago_dual", "kinova_gen3", "g1", "jvrc")
+        assert cfg.model.coupled == (f.stem == "coupled")

@@ -30,6 +30,7 @@ from typing import Any, ClassVar, TypeVar, Union
 from xcontrol.control.timing import Clock, MonotonicClock
 from xcontrol.control.types import AppliedCommand, JointState
 from xcontrol.errors import ConfigError, DriverError, DriverNotConnected
+from xcontrol.schema import build
 from xcontrol.robots.limits import JointLimits
 
 T = TypeVar("T")
@@ -38,117 +39,14 @@ D = TypeVar("D", bound="type[Driver]")
 
 
 # ---------------------------------------------------------------------- config loading
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    """Check ``value`` against annotation ``tp`` (converting lists to tuples, ints to floats)."""
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if tp is Any:
-        return value
-    if origin in (Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        arms = [a for a in args if a is not type(None)]
-        if len(arms) == 1:  # X | None: report the precise error of X
-            return _coerce(value, arms[0], where)
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg, where)
-            except ConfigError:
-                continue
-        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
-    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
-        if isinstance(value, tp):
-            return value
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where}: expected a mapping for {tp.__name__}, got {value!r}")
-        from_dict = getattr(tp, "from_dict", None)
-        if from_dict is not None:
-            return from_dict(value, where=where)
-        return config_from_dict(tp, value, where)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}: {value!r}")
-        return tuple(_coerce(v, a, f"{where}[{i}]")
-                     for i, (v, a) in enumerate(zip(value, args, strict=True)))
-    if origin is dict:
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
-        kt, vt = args if args else (Any, Any)
-        return {_coerce(k, kt, f"{where} key"): _coerce(v, vt, f"{where}.{k}")
-                for k, v in value.items()}
-    if isinstance(tp, type):
-        if not isinstance(value, tp):
-            raise ConfigError(f"{where}: expected {tp.__name__}, got {value!r}")
-        return value
-    raise ConfigError(f"{where}: cannot check values of type {_type_name(tp)}")
-
-
 def config_from_dict(cls: type[T], d: Mapping[str, Any], where: str) -> T:
-    """Build the frozen config dataclass ``cls`` from a YAML mapping.
+    """Build the frozen config dataclass ``cls`` from a YAML mapping, strictly.
 
     Unknown keys are rejected listing the known ones; each value is checked against the field's
-    annotation (``float`` accepts integers, ``tuple[...]`` accepts lists) and the error names
-    ``where.key``. Range checks are the dataclass's own ``__post_init__``.
-
-    Args:
-        cls: A dataclass type.
-        d: The mapping (e.g. one YAML section).
-        where: Where the mapping comes from, e.g. ``"robots.yaml:robots.tiago.driver"``.
-
-    Returns:
-        The config instance.
+    annotation and the error names ``where.key``; range checks are the dataclass's own
+    ``__post_init__``. This is :func:`xcontrol.schema.build`, the one config reader of xcontrol.
     """
-    if not isinstance(d, Mapping):
-        raise ConfigError(f"{where}: expected a mapping, got {d!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(str, unknown))}; known: "
-                          f"{', '.join(sorted(fields)) or '(none)'}")
-    hints = _hints(typing.cast(type, cls))
-    kwargs = {k: _coerce(v, hints[k], f"{where}.{k}") for k, v in d.items()}
-    missing = [n for n, f in fields.items() if n not in kwargs
-               and f.default is dataclasses.MISSING
-               and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise ConfigError(f"{where}: missing key(s) {', '.join(missing)}")
-    try:
-        return cls(**kwargs)
-    except ConfigError as e:
-        raise ConfigError(f"{where}: {e}") from e
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"{where}: {e}") from e
-
-
-@functools.cache
-def _hints(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+    return build(cls, d, where)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

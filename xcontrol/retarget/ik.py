@@ -22,14 +22,16 @@ class IKRetargeter:
     Args:
         robot: Target robot (its FK dtype is used; float64 recommended).
         omega: Weight of the EE term for arms (as in training, paper: 1.0).
-        iters_first: L-BFGS iterations for the first frame (started from home).
+        iters_first: L-BFGS iterations for the first frame.
         iters: L-BFGS iterations for each later frame (warm-started).
+        starts: Candidates optimized in parallel for the first frame (home plus seeded uniform
+            samples); the best is kept, so the sequence does not start in a poor local minimum.
     """
 
     def __init__(self, robot: RobotModel, omega: float = 1.0, iters_first: int = 100,
-                 iters: int = 20) -> None:
+                 iters: int = 20, starts: int = 32) -> None:
         self.robot, self.omega = robot, omega
-        self.iters_first, self.iters = iters_first, iters
+        self.iters_first, self.iters, self.starts = iters_first, iters, starts
         dt = robot.dtype
         lo = torch.tensor(robot.limits.lower, dtype=dt)
         hi = torch.tensor(robot.limits.upper, dtype=dt)
@@ -44,21 +46,28 @@ class IKRetargeter:
 
     def solve_frame(self, target: dict[str, SegmentFeatures], q0: np.ndarray, iters: int
                     ) -> np.ndarray:
-        """Joints (dof,) minimizing S for one frame's features (batch of one)."""
-        u = self._u(q0)[None].clone().requires_grad_(True)
+        """Joints (dof,) minimizing S for one frame's features, started from ``q0`` — (dof,) or
+        (K, dof) candidates optimized together (their losses are independent); the best wins."""
+        q0 = np.atleast_2d(np.asarray(q0, dtype=np.float64))
+        u = self._u(q0).clone().requires_grad_(True)
         opt = torch.optim.LBFGS([u], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe",
                                 tolerance_grad=1e-9, tolerance_change=1e-12)
         segs = self.robot.segment_names
 
+        def per_candidate() -> torch.Tensor:
+            feats = self.robot.features(self._q(u))
+            return sum(similarity(target, feats, s, self.omega) for s in segs)
+
         def closure() -> torch.Tensor:
             opt.zero_grad()
-            feats = self.robot.features(self._q(u))
-            loss = sum(similarity(target, feats, s, self.omega).sum() for s in segs)
+            loss = per_candidate().sum()
             loss.backward()
             return loss
 
         opt.step(closure)
-        return self._q(u.detach())[0].double().numpy()
+        with torch.no_grad():
+            best = int(torch.argmin(per_candidate()))
+        return self._q(u.detach())[best].double().numpy()
 
     def solve_sequence(self, target: dict[str, SegmentFeatures]) -> np.ndarray:
         """(T, dof) joints for T frames of target features, warm-started frame to frame."""
@@ -70,6 +79,13 @@ class IKRetargeter:
             f_t = {s: SegmentFeatures(quats=f.quats[t:t + 1].to(dt), dirs=f.dirs[t:t + 1].to(dt),
                                       ee=None if f.ee is None else f.ee[t:t + 1].to(dt))
                    for s, f in target.items() if s in self.robot.segment_names}
-            q = self.solve_frame(f_t, q, self.iters_first if t == 0 else self.iters)
+            if t == 0:
+                starts = [self.robot.home[None]]
+                if self.starts > 1:
+                    g = torch.Generator().manual_seed(0)
+                    starts.append(self.robot.sample(self.starts - 1, g).double().numpy())
+                q = self.solve_frame(f_t, np.vstack(starts), self.iters_first)
+            else:
+                q = self.solve_frame(f_t, q, self.iters)
             out[t] = q
         return out

@@ -155,3 +155,14 @@ def test_wrong_joint_batch_shape_is_rejected(tmp_path):
     model = RobotModel(load_profile(_tiny_profile(tmp_path)))
     with pytest.raises(RobotModelError, match=r"expected joint batch \(B, 3\)"):
         model.keypoints(torch.zeros(2, 4))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_drawing_skeleton_contains_the_keypoints(name):
+    model = load_robot(name, dtype=torch.float64)
+    q = model.sample(1, torch.Generator().manual_seed(1))[0].numpy()
+    pos, parents = model.skeleton_single(q)
+    assert len(pos) == len(parents) and parents[0] == -1
+    assert all(0 <= p < i for i, p in enumerate(parents) if i > 0)
+    for k in model.keypoints_single(q):
+        assert np.min(np.linalg.norm(pos - k, axis=1)) < 1e-9

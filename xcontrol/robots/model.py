@@ -30,9 +30,6 @@ from xcontrol.robots.profile import RobotProfile, load_profile
 from xcontrol.robots.urdf import UrdfJoint, joint_origin, parse_urdf, pruned_joints, rpy_matrix
 
 
-_ZERO3 = np.zeros(3)
-
-
 class RobotModel:
     """Kinematics of one robot for xcontrol.
 
@@ -145,58 +142,68 @@ class RobotModel:
 
     # ------------------------------------------------------------------ single-pose FK
     def _build_fast_fk(self, kept: list, links: list[str]) -> None:
-        """Precompute the single-pose FK: local_i = A_i + u_i B_i + w_i C_i, where for a revolute
-        joint u = sin q, w = 1 - cos q (Rodrigues) and for a prismatic one u = q, w = 0."""
-        link_index = {self.profile.origin_link: -1}
-        n = len(kept)
-        A = np.zeros((n, 4, 4))
-        B = np.zeros((n, 4, 4))
-        C = np.zeros((n, 4, 4))
-        parent = np.full(n, -1, dtype=np.int64)
-        qidx = np.full(n, -1, dtype=np.int64)
-        revolute = np.zeros(n, dtype=bool)
-        for i, j in enumerate(kept):
-            parent[i] = link_index[j.parent]
-            link_index[j.child] = i
-            O = joint_origin(j)
-            A[i] = O
-            if j.type != "fixed":
-                qidx[i] = self.joint_names.index(j.name)
-                axis = np.asarray(j.axis, dtype=np.float64)
-                axis = axis / np.linalg.norm(axis)
-                if j.type in ("revolute", "continuous"):
-                    revolute[i] = True
-                    K = np.zeros((4, 4))
-                    K[:3, :3] = [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]],
-                                 [-axis[1], axis[0], 0]]
-                    B[i] = O @ K
-                    C[i] = O @ (K @ K)
-                else:
-                    D = np.zeros((4, 4))
-                    D[:3, 3] = axis
-                    B[i] = O @ D
-        self._fk_A, self._fk_B, self._fk_C = A, B, C
-        self._fk_parent = parent.tolist()
-        movable = qidx >= 0
-        self._fk_movable = np.flatnonzero(movable)
-        self._fk_qidx = qidx[movable]
-        self._fk_rev = revolute[movable]
+        """Precompute the single-pose FK. Only movable joints are nodes: fixed joints are folded
+        into the transforms of their children. A node's local transform is
+        ``A + u B + w C`` where for a revolute joint u = sin q, w = 1 - cos q (Rodrigues) and for
+        a prismatic one u = q, w = 0; links hang off a node with a fixed offset."""
+        anchor: dict[str, tuple[int, np.ndarray]] = {self.profile.origin_link: (-1, np.eye(4))}
+        A, B, C, parent, qidx, revolute = [], [], [], [], [], []
+        for j in kept:
+            pn, P = anchor[j.parent]
+            O = P @ joint_origin(j)
+            if j.type == "fixed":
+                anchor[j.child] = (pn, O)
+                continue
+            axis = np.asarray(j.axis, dtype=np.float64)
+            axis = axis / np.linalg.norm(axis)
+            if j.type in ("revolute", "continuous"):
+                K = np.zeros((4, 4))
+                K[:3, :3] = [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]],
+                             [-axis[1], axis[0], 0]]
+                Bi, Ci = O @ K, O @ (K @ K)
+            else:
+                D = np.zeros((4, 4))
+                D[:3, 3] = axis
+                Bi, Ci = O @ D, np.zeros((4, 4))
+            anchor[j.child] = (len(A), np.eye(4))
+            A.append(O)
+            B.append(Bi)
+            C.append(Ci)
+            parent.append(pn)
+            qidx.append(self.joint_names.index(j.name))
+            revolute.append(j.type in ("revolute", "continuous"))
+        n = len(A)
         self._fk_n = n
-        self._fk_Bm = np.ascontiguousarray(B[self._fk_movable])
-        self._fk_Cm = np.ascontiguousarray(C[self._fk_movable])
-        self._fk_steps = [(i, int(parent[i])) for i in range(n) if parent[i] >= 0]
-        self._fk_kp = [link_index[link] for link in links]
+        # Node n is a constant identity: the origin link, for links anchored there.
+        self._fk_A = np.concatenate([np.array(A).reshape(n, 4, 4), np.eye(4)[None]])
+        self._fk_B = np.array(B).reshape(n, 4, 4)
+        self._fk_C = np.array(C).reshape(n, 4, 4)
+        self._fk_qidx = np.array(qidx, dtype=np.int64)
+        self._fk_rev = np.array(revolute, dtype=bool)
+        self._fk_steps = [(i, p) for i, p in enumerate(parent) if p >= 0]
+        self._fk_parent = parent
 
-    def _world_single(self, q: np.ndarray) -> list[np.ndarray]:
-        """(4, 4) pose of every link of the pruned tree in the origin link's frame."""
+        def at(link: str) -> tuple[int, np.ndarray]:
+            node, P = anchor[link]
+            return (n if node < 0 else node), P[:, 3].copy()
+
+        kp = [at(link) for link in links]
+        self._fk_kp_nodes = np.array([k[0] for k in kp], dtype=np.int64)
+        self._fk_kp_offsets = np.array([k[1] for k in kp])
+        # Every link of the pruned tree, for drawing: its anchor and its parent link.
+        names = [self.profile.origin_link] + [j.child for j in kept]
+        self._draw = [at(name) for name in names]
+        self._draw_parents = [-1] + [names.index(j.parent) for j in kept]
+
+    def _world_single(self, q: np.ndarray) -> np.ndarray:
+        """(n + 1, 4, 4) pose of every node (and the origin, last) in the origin link's frame."""
         qm = np.asarray(q, dtype=np.float64)[self._fk_qidx]
         u = np.where(self._fk_rev, np.sin(qm), qm)
         w = np.where(self._fk_rev, 1.0 - np.cos(qm), 0.0)
-        local = self._fk_A.copy()
-        local[self._fk_movable] += u[:, None, None] * self._fk_Bm + w[:, None, None] * self._fk_Cm
-        world = list(local)
+        world = self._fk_A.copy()
+        world[:-1] += u[:, None, None] * self._fk_B + w[:, None, None] * self._fk_C
         for i, p in self._fk_steps:
-            world[i] = world[p] @ world[i]
+            np.matmul(world[p], world[i], out=world[i])
         return world
 
     def keypoints_single(self, q: np.ndarray) -> np.ndarray:
@@ -209,7 +216,7 @@ class RobotModel:
             (K_r, 3) keypoints [m] in the body frame, :attr:`keypoint_names` order.
         """
         world = self._world_single(q)
-        pos = np.array([world[k][:3, 3] if k >= 0 else _ZERO3 for k in self._fk_kp])
+        pos = np.einsum("kij,kj->ki", world[self._fk_kp_nodes], self._fk_kp_offsets)[:, :3]
         return pos @ self._R_body
 
     def skeleton_single(self, q: np.ndarray) -> tuple[np.ndarray, list[int]]:
@@ -217,9 +224,8 @@ class RobotModel:
         parents)``; index 0 is the origin link, ``parents[i]`` is the index of link i's parent
         (-1 for the origin)."""
         world = self._world_single(q)
-        pos = np.vstack([np.zeros(3)] + [T[:3, 3] for T in world]) @ self._R_body
-        parents = [-1] + [p + 1 for p in self._fk_parent]
-        return pos, parents
+        pos = np.array([(world[node] @ off)[:3] for node, off in self._draw]) @ self._R_body
+        return pos, list(self._draw_parents)
 
     def ee_single(self, q: np.ndarray, segment: str) -> np.ndarray:
         """(3,) end-effector (wrist keypoint) of arm ``segment`` [m] in the body frame."""

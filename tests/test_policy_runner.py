@@ -1,0 +1,221 @@
+"""The autoregressive goal-reaching loop: it reaches, the refinement never hurts, bad goals are
+rejected, frames resolve, and the fused fast path equals the model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from test_policy_training import tiny_models
+from xcontrol.errors import CheckpointError, GoalError
+from xcontrol.model.checkpoint import load_checkpoint
+from xcontrol.policy.runner import PolicyRunner, PolicySpec, RefineConfig, arm_segment, load_policy
+from xcontrol.robots.catalog import load_robot
+from xcontrol.robots.urdf import rpy_matrix
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    tiny = tiny_models(tmp_path_factory.getbasetemp())
+    latent, _ = load_checkpoint(tiny.latent, kind="latent")
+    policy, spec, _ = load_policy(tiny.policy)
+    return latent, policy, spec
+
+
+def _runner(models, robot="tiago_dual", arm="right", **kw) -> PolicyRunner:
+    latent, policy, spec = models
+    return PolicyRunner(latent, policy, load_robot(robot), arm, spec=spec, **kw)
+
+
+def _trials(runner: PolicyRunner, n: int, seed: int = 1):
+    g = torch.Generator().manual_seed(seed)
+    q0 = runner.robot.sample(n, g)
+    qg = q0.clone()
+    qg[:, runner.joints] = runner.robot.sample(n, g)[:, runner.joints]
+    with torch.no_grad():
+        goals = runner.robot.keypoints(qg)[:, runner.wrist_index]
+    return q0, goals
+
+
+@pytest.mark.parametrize("arm", ["right", "left"])
+def test_policy_moves_the_ee_closer_than_a_zero_displacement_policy(models, arm):
+    runner = _runner(models, arm=arm)
+    q0, goals = _trials(runner, 64)
+    trained = runner.run_batch(q0, goals, 2.0)
+    zero = _runner(models, arm=arm)
+    zero.policy_step = lambda z_arm, v: torch.zeros_like(z_arm)  # d = 0: the latent never moves
+    still = zero.run_batch(q0, goals, 2.0)
+    assert trained.error_m.mean() < 0.75 * still.error_m.mean(), \
+        (trained.error_m.mean(), still.error_m.mean())
+    assert trained.error_m.mean() < trained.start_error_m.mean()
+
+
+def test_refinement_never_increases_the_final_error(models):
+    runner = _runner(models)
+    q0, goals = _trials(runner, 48, seed=2)
+    res = runner.run_batch(q0, goals, 1.0, refine=RefineConfig(iterations=4))
+    assert np.all(res.error_m <= res.policy_error_m)
+    assert res.error_m.mean() < 0.5 * res.policy_error_m.mean()
+    # The reported error is the FK of the returned pose.
+    fk = runner.robot.keypoints(torch.as_tensor(res.q_final, dtype=torch.float32))
+    np.testing.assert_allclose(np.linalg.norm(fk[:, runner.wrist_index].numpy() - res.goal,
+                                              axis=1), res.error_m, atol=1e-5)
+    for i in range(3):
+        one = runner.run(q0[i].double().numpy(), goals[i].double().numpy(), 1.0, validate=False,
+                         refine=True)
+        assert one.refined and one.error_m <= one.policy_error_m
+        assert np.linalg.norm(runner.ee(one.q[-1]) - one.goal) == pytest.approx(one.error_m)
+
+
+def test_trajectory_moves_only_the_arm_and_records_fk(models):
+    runner = _runner(models, arm="left", rate_hz=25.0)
+    q0 = runner.robot.sample(1, torch.Generator().manual_seed(5))[0].double().numpy()
+    res = runner.run(q0, [0.4, 0.3, 0.0], 0.8, frame="body", validate=False)
+    assert res.steps == 20 and res.q.shape == (21, runner.robot.dof)
+    np.testing.assert_allclose(np.diff(res.t), 1.0 / 25.0)
+    np.testing.assert_array_equal(res.q[0], q0)
+    others = np.ones(runner.robot.dof, dtype=bool)
+    others[runner.joints] = False
+    np.testing.assert_array_equal(res.q[:, others], np.repeat(q0[None, others], 21, axis=0))
+    assert np.abs(np.diff(res.q[:, runner.joints], axis=0)).max() > 0
+    for k in (0, 7, 20):
+        np.testing.assert_allclose(res.ee[k], runner.ee(res.q[k]), atol=1e-9)
+    lo, hi = runner.robot.limits.lower, runner.robot.limits.upper
+    assert np.all(res.q >= lo - 1e-6) and np.all(res.q <= hi + 1e-6)
+    assert not res.q.flags.writeable
+    assert runner.step_scale == pytest.approx(2.0)  # trained at 50 Hz, run at 25 Hz
+
+
+def test_fused_fast_path_equals_the_model(models):
+    latent, policy, spec = models
+    runner = _runner(models)
+    q = runner.robot.sample(8, torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        z = latent.encode_robot("tiago_dual", q) * 1.3  # also outside [-1, 1]
+        full = latent.decode_robot("tiago_dual", z)
+        torch.testing.assert_close(runner.decode_arm(z), full[:, runner.joints])
+        za = z[:, runner.z_slice]
+        v = torch.randn(8, 3)
+        torch.testing.assert_close(runner.policy_step(za, v),
+                                   policy.sample(za, spec.condition("RA", v),
+                                                 deterministic=True))
+
+
+@pytest.mark.parametrize("goal, horizon, frame, match", [
+    ([np.nan, 0.0, 0.0], 1.0, "body", "goal must be finite"),
+    ([0.1, np.inf, 0.0], 1.0, "body", "goal must be finite"),
+    ([0.1, 0.2], 1.0, "body", "goal must be 3 numbers"),
+    ([0.3, -0.3, 0.0], 0.0, "body", r"horizon must be finite and > 0 \[s\], got 0"),
+    ([0.3, -0.3, 0.0], -1.0, "body", "horizon must be finite and > 0"),
+    ([0.3, -0.3, 0.0], float("nan"), "body", "horizon must be finite and > 0"),
+    ([0.3, -0.3, 0.0], 1.0, "table", "unknown goal frame 'table'; valid: body, base"),
+    ([3.0, -0.3, 0.0], 1.0, "body", "unreachable: .* beyond the arm's reach"),
+])
+def test_bad_goals_are_rejected(models, goal, horizon, frame, match):
+    runner = _runner(models)
+    with pytest.raises(GoalError, match=match):
+        runner.run(runner.robot.home, goal, horizon, frame)
+
+
+def test_goal_too_near_the_shoulder_and_outside_the_workspace(models):
+    runner = _runner(models)
+    centre, lo, hi = runner.reach_envelope()
+    assert 0.0 < lo < hi
+    with pytest.raises(GoalError, match="nearer than the arm's smallest reach"):
+        runner.validate_goal(centre, 1.0, "body")
+    kinova = _runner(models, robot="kinova_gen3")
+    # Reachable but below the table: the workspace box (body x >= 0.20) rejects it ...
+    below = [0.45, 0.0, 0.05]
+    with pytest.raises(GoalError, match="outside the RA workspace box"):
+        kinova.validate_goal(below, 1.0, "base")
+    # ... unless the check is off.
+    np.testing.assert_allclose(kinova.validate_goal(below, 1.0, "base", check_workspace=False),
+                               rpy_matrix(kinova.robot.profile.body_rpy).T @ np.array(below))
+
+
+def test_frames_base_body_and_named(models):
+    kinova = _runner(models, robot="kinova_gen3",
+                     frame_resolver=lambda name, p: p + np.array([0.5, 0.0, 0.0])
+                     if name == "table" else (_ for _ in ()).throw(KeyError(name)))
+    R = rpy_matrix(kinova.robot.profile.body_rpy)
+    p = np.array([0.5, -0.1, 0.4])
+    np.testing.assert_allclose(kinova.to_body(p, "base"), R.T @ p)
+    np.testing.assert_allclose(kinova.to_body(p, "body"), p)
+    np.testing.assert_allclose(kinova.to_body([0.0, -0.1, 0.4], "table"), R.T @ p)
+    with pytest.raises(GoalError, match="unknown goal frame 'shelf'"):
+        kinova.to_body(p, "shelf")
+    # Home's EE is reachable in either frame and validates the same.
+    ee = kinova.ee(kinova.robot.home)
+    np.testing.assert_allclose(kinova.validate_goal(R @ ee, 1.0, "base"), ee, atol=1e-12)
+
+
+def test_arms_the_robot_or_policy_lacks(models):
+    latent, policy, spec = models
+    with pytest.raises(GoalError, match="robot 'kinova_gen3' has no LA arm"):
+        _runner(models, robot="kinova_gen3", arm="left")
+    with pytest.raises(GoalError, match="unknown arm 'middle'"):
+        arm_segment("middle")
+    right_only = PolicySpec(arms=("RA",), arm_code=False, fps=50.0)
+    with pytest.raises(GoalError, match="serves arm.s. RA, not LA"):
+        PolicyRunner(latent, policy, load_robot("tiago_dual"), "left", spec=right_only)
+    with pytest.raises(CheckpointError, match="v_dim=4 do not fit"):
+        PolicyRunner(latent, policy, load_robot("tiago_dual"), "right", spec=right_only)
+
+
+def test_a_policy_of_another_latent_space_is_refused(models):
+    latent, policy, spec = models
+    from dataclasses import replace
+
+    other = replace(spec, latent_core_sha256="0" * 64)
+    with pytest.raises(CheckpointError, match="trained on another latent space"):
+        PolicyRunner(latent, policy, load_robot("tiago_dual"), "right", spec=other)
+    # Non-strict: a warning, and it runs.
+    PolicyRunner(latent, policy, load_robot("tiago_dual"), "right", spec=other, strict=False)
+
+
+def test_sampled_noise_is_seeded(models):
+    a = _runner(models, deterministic=False, seed=7)
+    b = _runner(models, deterministic=False, seed=7)
+    home = a.robot.home
+    goal = a.ee(home) + np.array([0.1, 0.0, 0.1])
+    ra = a.run(home, goal, 0.5, validate=False)
+    rb = b.run(home, goal, 0.5, validate=False)
+    np.testing.assert_array_equal(ra.q, rb.q)
+    det = _runner(models).run(home, goal, 0.5, validate=False)
+    assert not np.array_equal(ra.q, det.q)
+
+
+def test_a_carried_latent_continues_without_a_jump(models):
+    runner = _runner(models)
+    home = runner.robot.home
+    goal = runner.ee(home) + np.array([0.05, 0.0, 0.05])
+    first = runner.run(home, goal, 0.5, validate=False)
+    again = runner.run(first.q[-1], goal, 0.2, validate=False, latent=first.latent)
+    fresh = runner.run(first.q[-1], goal, 0.2, validate=False)
+    assert again.start_jump_rad <= fresh.start_jump_rad + 1e-9
+    with pytest.raises(GoalError, match="latent state must be 80 finite values"):
+        runner.run(home, goal, 0.5, validate=False, latent=np.zeros(3))
+
+
+def test_the_same_policy_runs_on_a_robot_added_later(tmp_path_factory, models):
+    """``xcontrol add-robot`` freezes the core, so the policy's core hash still matches."""
+    import io
+
+    from xcontrol.policy.runner import latent_core_sha256
+    from xcontrol.training.config import AdaptConfig, BatchConfig, EvalConfig
+    from xcontrol.training.latent import add_robot
+    from xcontrol.training.progress import Progress
+
+    tiny = tiny_models(tmp_path_factory.getbasetemp())
+    out = tmp_path_factory.mktemp("added") / "plus_panda.pt"
+    cfg = AdaptConfig(steps=3, batch=BatchConfig(human=32, robot=32, triplets=64, temporal=16),
+                      eval=EvalConfig(every=3, poses=16))
+    add_robot(tiny.latent, "panda", out, cfg, progress=Progress(3, stream=io.StringIO()))
+    plus, _ = load_checkpoint(out, kind="latent")
+    latent, policy, spec = models
+    assert latent_core_sha256(plus) == latent_core_sha256(latent) == spec.latent_core_sha256
+    runner = PolicyRunner(plus, policy, load_robot("panda"), "right", spec=spec)
+    q0, goals = _trials(runner, 8)
+    res = runner.run_batch(q0, goals, 0.5)
+    assert res.error_m.shape == (8,) and np.all(np.isfinite(res.error_m))

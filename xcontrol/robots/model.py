@@ -189,7 +189,22 @@ class RobotModel:
 
         kp = [at(link) for link in links]
         self._fk_kp_nodes = np.array([k[0] for k in kp], dtype=np.int64)
-        self._fk_kp_offsets = np.array([k[1] for k in kp])
+        offsets = np.array([k[1][:3] for k in kp]).reshape(len(kp), 3)
+        # Most keypoint links sit exactly at a joint frame; only the others need a rotation.
+        moved = np.flatnonzero(np.abs(offsets).max(axis=1) > 0)
+        self._fk_kp_moved = moved
+        self._fk_kp_moved_nodes = self._fk_kp_nodes[moved]
+        self._fk_kp_moved_offsets = offsets[moved]
+        # Chain products by depth level (one batched matmul per level) when the tree is bushy
+        # enough for that to beat one product per joint (humanoids; not single arms).
+        depth = [0] * n
+        for i, p in enumerate(parent):
+            depth[i] = 0 if p < 0 else depth[p] + 1
+        levels = []
+        for d in range(1, max(depth, default=0) + 1):
+            idx = np.array([i for i in range(n) if depth[i] == d], dtype=np.int64)
+            levels.append((idx, np.array([parent[i] for i in idx], dtype=np.int64)))
+        self._fk_levels = levels if len(levels) * 2 < len(self._fk_steps) else None
         # Every link of the pruned tree, for drawing: its anchor and its parent link.
         names = [self.profile.origin_link] + [j.child for j in kept]
         self._draw = [at(name) for name in names]
@@ -202,8 +217,12 @@ class RobotModel:
         w = np.where(self._fk_rev, 1.0 - np.cos(qm), 0.0)
         world = self._fk_A.copy()
         world[:-1] += u[:, None, None] * self._fk_B + w[:, None, None] * self._fk_C
-        for i, p in self._fk_steps:
-            np.matmul(world[p], world[i], out=world[i])
+        if self._fk_levels is not None:
+            for idx, par in self._fk_levels:
+                world[idx] = world[par] @ world[idx]
+        else:
+            for i, p in self._fk_steps:
+                np.matmul(world[p], world[i], out=world[i])
         return world
 
     def keypoints_single(self, q: np.ndarray) -> np.ndarray:
@@ -216,7 +235,10 @@ class RobotModel:
             (K_r, 3) keypoints [m] in the body frame, :attr:`keypoint_names` order.
         """
         world = self._world_single(q)
-        pos = np.einsum("kij,kj->ki", world[self._fk_kp_nodes], self._fk_kp_offsets)[:, :3]
+        pos = world[self._fk_kp_nodes, :3, 3]
+        if self._fk_kp_moved.size:
+            R = world[self._fk_kp_moved_nodes, :3, :3]
+            pos[self._fk_kp_moved] += np.einsum("kij,kj->ki", R, self._fk_kp_moved_offsets)
         return pos @ self._R_body
 
     def skeleton_single(self, q: np.ndarray) -> tuple[np.ndarray, list[int]]:

@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml setup.py | $(PY)
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/xcontrol demo
+	$(VENV)/bin/xcontrol up --config configs/demo.yaml --mock --duration 10
 
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider

@@ -48,10 +48,9 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from xcontrol.errors import RobotModelError
-from xcontrol.model.mlp import MLP
+from xcontrol.model.mlp import ACT_ELU, ACT_NONE, MLP, FusedStep, fused_steps, run_fused
 from xcontrol.representation.skeleton import SEGMENTS
 
 #: The name of the single latent space of the coupled variant.
@@ -62,7 +61,6 @@ _ARCH_KEYS = ("human_dim", "coupled", "embed_dim", "subspace_dim", "segments", "
               "layers", "embed_layers", "embed_hidden", "robots")
 
 # Activation codes of a fused layer in Retargeter.
-_ACT_NONE, _ACT_ELU, _ACT_TANH = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -585,17 +583,11 @@ class LatentSpaceModel(nn.Module):
                    embed_layers=arch["embed_layers"], embed_hidden=arch["embed_hidden"])
 
 
-def _mlp_steps(mlp: MLP) -> list[tuple[torch.Tensor, torch.Tensor, int]]:
-    """(weight, bias, activation code) per linear layer of ``mlp``, detached copies."""
-    if mlp.layers > 1 and not isinstance(mlp.hidden_activation(), nn.ELU):
-        raise RobotModelError("Retargeter fuses only ELU networks")
-    linears = mlp.linears()
-    steps = []
-    for i, lin in enumerate(linears):
-        last = i == len(linears) - 1
-        act = (_ACT_TANH if mlp.out_activation == "tanh" else _ACT_NONE) if last else _ACT_ELU
-        steps.append((lin.weight.detach().clone(), lin.bias.detach().clone(), act))
-    return steps
+def _mlp_steps(mlp: MLP) -> list[FusedStep]:
+    try:
+        return fused_steps(mlp)
+    except ValueError as e:
+        raise RobotModelError(f"Retargeter: {e}") from e
 
 
 def _fuse_heads(heads: Sequence[MLP]) -> list[tuple[torch.Tensor, torch.Tensor, int]]:
@@ -611,7 +603,7 @@ def _fuse_heads(heads: Sequence[MLP]) -> list[tuple[torch.Tensor, torch.Tensor, 
         bs = [lins[i].bias.detach() for lins in per_head]
         w = torch.cat(ws, dim=0) if i == 0 else torch.block_diag(*ws)
         last = i == len(per_head[0]) - 1
-        steps.append((w.clone(), torch.cat(bs).clone(), _ACT_NONE if last else _ACT_ELU))
+        steps.append((w.clone(), torch.cat(bs).clone(), ACT_NONE if last else ACT_ELU))
     return steps
 
 
@@ -703,15 +695,8 @@ class Retargeter(nn.Module):
                    cat("q_upper"))
 
     @staticmethod
-    def _run(h: torch.Tensor, steps: list[tuple[torch.Tensor, torch.Tensor, int]]
-             ) -> torch.Tensor:
-        for w, b, act in steps:
-            h = F.linear(h, w, b)
-            if act == _ACT_ELU:
-                h = F.elu(h)
-            elif act == _ACT_TANH:
-                h = torch.tanh(h)
-        return h
+    def _run(h: torch.Tensor, steps: list[FusedStep]) -> torch.Tensor:
+        return run_fused(h, steps)
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Source input ``(B, in_dim)`` (human features, or source joints [rad]/[m]) ->

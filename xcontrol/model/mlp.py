@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 #: Output activations an :class:`MLP` accepts, by name.
 OUT_ACTIVATIONS: tuple[str | None, ...] = (None, "tanh")
@@ -83,3 +84,39 @@ class MLP(nn.Module):
     def extra_repr(self) -> str:
         return (f"in_dim={self.in_dim}, out_dim={self.out_dim}, hidden={self.hidden}, "
                 f"layers={self.layers}, out_activation={self.out_activation!r}")
+
+
+# ---------------------------------------------------------------------------------- fused form
+#: Activation codes of a fused step.
+ACT_NONE, ACT_ELU, ACT_TANH = 0, 1, 2
+#: A fused layer: (weight, bias, activation code).
+FusedStep = tuple[torch.Tensor, torch.Tensor, int]
+
+
+def fused_steps(mlp: MLP) -> list[FusedStep]:
+    """Detached copies of ``mlp``'s layers as :data:`FusedStep` s, for a real-time path that
+    skips ``nn.Module`` dispatch (see :func:`run_fused`).
+
+    Raises:
+        ValueError: if the hidden activation is not ELU.
+    """
+    if mlp.layers > 1 and not isinstance(mlp.hidden_activation(), nn.ELU):
+        raise ValueError("fused_steps supports only ELU networks")
+    linears = mlp.linears()
+    steps = []
+    for i, lin in enumerate(linears):
+        last = i == len(linears) - 1
+        act = (ACT_TANH if mlp.out_activation == "tanh" else ACT_NONE) if last else ACT_ELU
+        steps.append((lin.weight.detach().clone(), lin.bias.detach().clone(), act))
+    return steps
+
+
+def run_fused(h: torch.Tensor, steps: list[FusedStep]) -> torch.Tensor:
+    """Apply fused layers to ``h`` (B, in) -> (B, out)."""
+    for w, b, act in steps:
+        h = F.linear(h, w, b)
+        if act == ACT_ELU:
+            h = F.elu(h)
+        elif act == ACT_TANH:
+            h = torch.tanh(h)
+    return h

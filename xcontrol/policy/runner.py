@@ -70,11 +70,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 
 from xcontrol.errors import CheckpointError, GoalError, RobotModelError, XControlError
 from xcontrol.model.latent import LatentSpaceModel
-from xcontrol.model.mlp import MLP
+from xcontrol.model.mlp import fused_steps, run_fused
 from xcontrol.model.policy import CVAEPolicy
 from xcontrol.representation.skeleton import ARM_KEYPOINTS, ARM_SEGMENTS
 from xcontrol.robots.model import RobotModel
@@ -95,7 +94,6 @@ _REACH_SAMPLES = 4096
 #: Slack on the sampled reach envelope for goal validation: relative, and absolute [m].
 _REACH_SLACK = 0.02
 _REACH_MARGIN_M = 0.01
-_ACT_NONE, _ACT_ELU, _ACT_TANH = 0, 1, 2
 
 FrameResolver = Callable[[str, np.ndarray], np.ndarray]
 
@@ -354,27 +352,6 @@ class BatchReachResult:
 
 
 # ---------------------------------------------------------------------------------- fused nets
-def _steps(mlp: MLP) -> list[tuple[torch.Tensor, torch.Tensor, int]]:
-    """(weight, bias, activation) per linear layer of an ELU MLP, detached copies."""
-    linears = mlp.linears()
-    out = []
-    for i, lin in enumerate(linears):
-        last = i == len(linears) - 1
-        act = (_ACT_TANH if mlp.out_activation == "tanh" else _ACT_NONE) if last else _ACT_ELU
-        out.append((lin.weight.detach().clone(), lin.bias.detach().clone(), act))
-    return out
-
-
-def _run(h: torch.Tensor, steps: list[tuple[torch.Tensor, torch.Tensor, int]]) -> torch.Tensor:
-    for w, b, act in steps:
-        h = F.linear(h, w, b)
-        if act == _ACT_ELU:
-            h = F.elu(h)
-        elif act == _ACT_TANH:
-            h = torch.tanh(h)
-    return h
-
-
 class PolicyRunner:
     """Drive one arm of one robot to EE goals with the latent policy.
 
@@ -474,8 +451,8 @@ class PolicyRunner:
         """Detached copies of the decoder path for this arm: D_X, D_r rows of the arm's joints,
         and the policy decoder; a plain list of F.linear calls per step (no module look-ups).
         Gradients still flow to the *inputs*, which the refinement uses."""
-        self._dx = _steps(self.latent.cross_decoder)
-        dr = _steps(emb.decoder)
+        self._dx = fused_steps(self.latent.cross_decoder)
+        dr = fused_steps(emb.decoder)
         w, b, act = dr[-1]
         dr[-1] = (w[self.joints].clone(), b[self.joints].clone(), act)
         self._dr = dr
@@ -484,7 +461,7 @@ class PolicyRunner:
         self._q_lo = emb.q_lower[self.joints].clone()
         self._q_hi = emb.q_upper[self.joints].clone()
         p = self.policy
-        self._pol = _steps(p.decoder)
+        self._pol = fused_steps(p.decoder)
         self._z_mean, self._z_std = p.z_mean.clone(), p.z_std.clone()
         self._v_mean, self._v_std = p.v_mean.clone(), p.v_std.clone()
         self._d_mean, self._d_std = p.d_mean.clone(), p.d_std.clone()
@@ -492,8 +469,8 @@ class PolicyRunner:
     def decode_arm(self, z: torch.Tensor) -> torch.Tensor:
         """The arm's joints ``(B, n_arm)`` [rad]/[m] for full latents ``(B, latent_dim)``:
         exactly the arm columns of ``latent.decode_robot(robot, z)`` (differentiable in z)."""
-        e = _run(torch.clamp(z, -1.0, 1.0), self._dx)
-        u = torch.tanh(_run(e, self._dr))
+        e = run_fused(torch.clamp(z, -1.0, 1.0), self._dx)
+        u = torch.tanh(run_fused(e, self._dr))
         return torch.clamp(self._q_mid + self._q_half * u, min=self._q_lo, max=self._q_hi)
 
     def policy_step(self, z_arm: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -507,7 +484,7 @@ class PolicyRunner:
             w = torch.randn(shape, generator=self.generator, dtype=z_arm.dtype)
         h = torch.cat([(z_arm - self._z_mean) / self._z_std,
                        (cond - self._v_mean) / self._v_std, w], dim=1)
-        d = _run(h, self._pol) * self._d_std + self._d_mean
+        d = run_fused(h, self._pol) * self._d_std + self._d_mean
         return d * self.step_scale if self.step_scale != 1.0 else d
 
     def encode(self, q: np.ndarray | torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from xcontrol.control.driver import make_driver
@@ -218,6 +218,7 @@ def test_adversarial_targets_never_break_a_limit(robot: str) -> None:
     logging.getLogger("xcontrol.control").setLevel(logging.CRITICAL)
 
     @settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
+              phases=[Phase.explicit, Phase.generate],
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
     @given(scenario)
     def check(sc) -> None:

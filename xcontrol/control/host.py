@@ -195,6 +195,7 @@ class DriverHost:
         self._q_meas = np.zeros(n)
         self._err = np.zeros(n)
         self._have_state = False
+        self._need_fresh = False
         self._state_seq: int | None = None
         self._state_s = self.clock.now()
         self._target = np.zeros(n)
@@ -217,7 +218,7 @@ class DriverHost:
         self.events: dict[str, int] = {
             "ticks": 0, "sent": 0, "received": 0, "superseded": 0, "accepted": 0, "holds": 0,
             "estops": 0, "faults": 0, "reseeds": 0, "state_dropped": 0, "read_errors": 0,
-            "send_errors": 0, "refused": 0, "disconnects": 0}
+            "send_errors": 0, "refused": 0, "disconnects": 0, "engage_waits": 0}
         #: Epoch of the trajectory (see :class:`~xcontrol.control.types.AppliedCommand`).
         self.epoch = 0
         #: The last safety violation that latched the e-stop, with its (state, command) log.
@@ -367,6 +368,9 @@ class DriverHost:
             logger.warning("[%s] fault cleared (was: %s)", self.driver.name, self._fault)
             self._fault = ""
             self._sending = False
+            # Re-engage only from a state read after the clear: the last reading may predate
+            # it (a frozen encoder, a dropped reading) and differ from where the robot is.
+            self._need_fresh = True
             self._stale = False
             self._accept_after_s = now
             self._accept_after_reason = "fault"
@@ -421,6 +425,7 @@ class DriverHost:
                         fresh = bool(np.isfinite(q).all())
                 if fresh:
                     self._state_seq = st.seq
+                    self._need_fresh = False
                     self._q_meas[:] = q
                     self._have_state = True
                     self._state_s = now
@@ -521,6 +526,9 @@ class DriverHost:
 
     def _advance(self, now: float, accepted: bool) -> None:
         sm = self.smoother
+        if accepted and not self._sending and self._need_fresh:
+            accepted = False  # no fresh state since the fault was cleared: do not engage yet
+            self.events["engage_waits"] += 1
         if accepted:
             if not self._sending:
                 self._reseed()

@@ -184,8 +184,9 @@ BAD = [
     ("unknown joint", _set(D, f"{TIAGO}.limits.position", {"elbow": [0.0, 1.0]}),
      r"robots\.tiago_dual\.limits\.position\.elbow: unknown joint"),
     ("unknown driver type", _set(D, f"{TIAGO}.driver", {"type": "ur5e"}),
+     # (other tests may register extra types in this process: match the shipped ones in order)
      r"test\.yaml: robots\.tiago_dual\.driver\.type: unknown driver type 'ur5e'; known types: "
-     r"kinova_gen3, mock, tiago_ros2"),
+     r"kinova_gen3, mock, (\w+, )*tiago_ros2"),
     ("missing driver", _drop(D, f"{TIAGO}.driver"),
      r"test\.yaml: robots\.tiago_dual: missing required key 'driver'"),
     ("bad kinova ip", _set(D, "robots.kinova_gen3.driver.ip", "192.168.1.300"),

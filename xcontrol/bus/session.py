@@ -318,6 +318,26 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
     return session
 
 
+def _declare_subscriber(session: zenoh.Session, key: str,
+                        handler: Callable[[zenoh.Sample], None]) -> Any:
+    try:
+        return session.declare_subscriber(key, handler)
+    except zenoh.ZError as e:
+        raise BusError(f"cannot subscribe to {key!r}: {e}") from e
+
+
+def _decode_sample(sample: zenoh.Sample, msg_type: type[M], stats: DecodeStats) -> M | None:
+    """The typed message of a PUT sample, or None (deletes; decode errors, counted in
+    ``stats`` and logged at debug level)."""
+    if sample.kind != zenoh.SampleKind.PUT:
+        return None
+    try:
+        return decode(sample.payload.to_bytes(), msg_type, stats)
+    except MessageDecodeError as e:
+        logger.debug("%s: %s", sample.key_expr, e)
+        return None
+
+
 class LatestValue(Generic[M]):
     """Keeps the newest valid message of one type from a key expression (a ring of one).
 
@@ -346,18 +366,11 @@ class LatestValue(Generic[M]):
         self._fresh = False
         self._received = 0
         self._dropped = 0
-        try:
-            self._sub = session.declare_subscriber(key, self._on_sample)
-        except zenoh.ZError as e:
-            raise BusError(f"cannot subscribe to {key!r}: {e}") from e
+        self._sub = _declare_subscriber(session, key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        try:
-            msg = decode(sample.payload.to_bytes(), self.msg_type, self.decode_stats)
-        except MessageDecodeError as e:
-            logger.debug("%s: %s", sample.key_expr, e)
+        msg = _decode_sample(sample, self.msg_type, self.decode_stats)
+        if msg is None:
             return
         now = self._clock_ns()
         with self._cond:
@@ -438,18 +451,11 @@ class Subscriber(Generic[M]):
         self.decode_stats = stats if stats is not None else DecodeStats()
         self.callback_errors = 0
         self._callback = callback
-        try:
-            self._sub = session.declare_subscriber(key, self._on_sample)
-        except zenoh.ZError as e:
-            raise BusError(f"cannot subscribe to {key!r}: {e}") from e
+        self._sub = _declare_subscriber(session, key, self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        try:
-            msg = decode(sample.payload.to_bytes(), self.msg_type, self.decode_stats)
-        except MessageDecodeError as e:
-            logger.debug("%s: %s", sample.key_expr, e)
+        msg = _decode_sample(sample, self.msg_type, self.decode_stats)
+        if msg is None:
             return
         try:
             self._callback(msg)

@@ -235,8 +235,10 @@ class Smoother:
             return False
         return True
 
-    def _try_commit(self, p: list[float], v: list[float], a: list[float]) -> Outcome:
-        """Check a candidate state and commit it (with its braking plan) if it passes."""
+    def _differences_ok(self, p: list[float]) -> bool:
+        """Put candidate ``p`` in ``_cand`` and its first three finite differences against the
+        committed state in ``_d``; True when all are within their bounds, else the joints over
+        a bound are in ``check_mask``."""
         c = self._cand
         c[:] = p
         d = self._d
@@ -245,9 +247,17 @@ class Smoother:
         np.subtract(d[1], self._dprev[1], out=d[2])
         np.abs(d, out=self._absd)
         # count_nonzero is the cheapest reduction for small arrays; NaN fails "<=".
-        if np.count_nonzero(np.less_equal(self._absd, self._bounds, out=self._okd)) != self._n3:
+        if np.count_nonzero(np.less_equal(self._absd, self._bounds, out=self._okd)) == self._n3:
+            return True
+        np.greater(self._absd, self._bounds, out=self.check_mask)
+        return False
+
+    def _try_commit(self, p: list[float], v: list[float], a: list[float]) -> Outcome:
+        """Check a candidate state and commit it (with its braking plan) if it passes."""
+        c = self._cand
+        d = self._d
+        if not self._differences_ok(p):
             self.check_brakes += 1
-            np.greater(self._absd, self._bounds, out=self.check_mask)
             return Outcome.BRAKE_CHECK
         if not self._plan_from(p, v, a, self._spare):
             return Outcome.BRAKE_ERROR
@@ -281,17 +291,11 @@ class Smoother:
         t = min(self._plan_t + self.dt, plan.duration)
         p, v, a = plan.at_time(t)
         c = self._cand
-        c[:] = p
         d = self._d
-        np.subtract(c, self.p, out=d[0])
-        np.subtract(d[0], self._dprev[0], out=d[1])
-        np.subtract(d[1], self._dprev[1], out=d[2])
-        np.abs(d, out=self._absd)
-        if np.count_nonzero(np.less_equal(self._absd, self._bounds, out=self._okd)) != self._n3:
+        if not self._differences_ok(p):
             # Never expected: the plan starts at the committed state. Committed anyway (there is
             # no safer sample) and counted so tests and the host can see it.
             self.check_failures += 1
-            np.greater(self._absd, self._bounds, out=self.check_mask)
         self._dprev[:] = d[:2]
         self.p[:] = c
         if t >= plan.duration:

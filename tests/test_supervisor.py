@@ -3,6 +3,7 @@ signals, and no process left behind, also when a node or the supervisor itself i
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -175,18 +176,35 @@ def test_xcontrol_up_stops_on_sigint_and_leaves_no_process_after_a_crash(tmp_pat
 
 def test_children_exit_on_their_own_when_the_supervisor_is_killed(tmp_path):
     path = _write(tmp_path, light(free_port()))
-    proc = _xcontrol_up(path)
+    log = tmp_path / "up.log"
+    with log.open("w") as sink:
+        # Output to a file, not a pipe: the orphaned children hold the pipe's write end, so
+        # reading it to EOF would time the children's exit, not the supervisor's.
+        proc = subprocess.Popen([sys.executable, "-m", "xcontrol", "up", "--config", str(path),
+                                 "--mock"], stdout=sink, stderr=sink, cwd=REPO)
+        everyone: list[int] = []
+        try:
+            assert wait_until(lambda: len(node_pids(proc.pid)) == 1, 60.0, poll_s=0.05)
+            time.sleep(1.0)
+            everyone = descendants(proc.pid)
+            proc.kill()                                  # SIGKILL: no clean-up runs
+            proc.wait(timeout=10.0)
+            gone = wait_until(lambda: not any(alive(p) for p in everyone), 15.0)
+            left = {p: _cmdline(p) for p in everyone if alive(p)}
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            for pid in everyone:                         # never leak into later tests
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
+    assert gone, f"still alive after the supervisor died: {left}\n{log.read_text()[-3000:]}"
+
+
+def _cmdline(pid: int) -> str:
     try:
-        assert wait_until(lambda: len(node_pids(proc.pid)) == 1, 60.0, poll_s=0.05)
-        time.sleep(1.0)
-        everyone = descendants(proc.pid)
-        proc.kill()                                      # SIGKILL: no clean-up runs
-        proc.communicate(timeout=10.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert wait_until(lambda: not any(alive(p) for p in everyone), 10.0), \
-        [p for p in everyone if alive(p)]
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200]
+    except OSError:
+        return "?"
 
 
 def test_up_refuses_a_non_positive_duration():

@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import dataclasses
+import faulthandler
 import importlib
 import logging
 import multiprocessing as mp
@@ -85,20 +86,27 @@ def _child_main(kind: str, name: str, cfg: Any, bus: Any, stop_conn: Any, parent
                         format=f"%(asctime)s [{name}] %(levelname)s %(name)s: %(message)s")
     log = logging.getLogger(f"xcontrol.node.{name}")
     stop = threading.Event()
+    # The SIGTERM handler only flips this flag; the watch thread sets ``stop``. Setting the
+    # Event in the handler would take its lock, which the interrupted main thread may hold
+    # (inside ``stop.wait``): the node would deadlock and never exit.
+    terminated = [False]
 
     def on_term(signum: int, frame: Any) -> None:
         del signum, frame  # Unused.
-        stop.set()
+        terminated[0] = True
 
     signal.signal(signal.SIGTERM, on_term)
 
     def watch() -> None:
-        # A stop request from the supervisor, or the supervisor gone: its end of the pipe
-        # closed (poll reports EOF) or this process reparented.
+        # SIGTERM, a stop request from the supervisor, or the supervisor gone: its end of
+        # the pipe closed (poll reports EOF) or this process reparented.
         while not stop.is_set():
-            if stop_conn.poll(0.1) or os.getppid() != parent_pid:
+            if terminated[0] or stop_conn.poll(0.1) or os.getppid() != parent_pid:
                 stop.set()
-        # A node that does not return in time is ended here; the supervisor kills later.
+        # A node that does not return in time is ended here. faulthandler's watchdog is a C
+        # thread: it fires even when a native call holds the GIL (a blocked session close),
+        # writes every thread's stack to stderr, then calls _exit(1).
+        faulthandler.dump_traceback_later(2.0 * grace_s, exit=True)
         time.sleep(2.0 * grace_s)
         log.error("node %s did not stop within %.1f s; exiting", name, 2.0 * grace_s)
         os._exit(_EXIT_ERROR)
@@ -265,7 +273,10 @@ class Supervisor:
         self._procs: dict[str, _Proc] = {s.name: _Proc(s, NodeReport(s.name, s.kind))
                                          for s in self.specs}
         self._lock = threading.Lock()
-        self._stop = threading.Event()
+        # A plain flag, not a threading.Event: Event.set takes a lock, and a signal handler
+        # that runs while its own thread holds that lock deadlocks.
+        self._stopping = False
+        self._stop_reason: str | None = None
         self._t0 = time.monotonic()
         self._up_at: float | None = None
         self._session: Any = None
@@ -291,7 +302,7 @@ class Supervisor:
         proc.report.alive = alive
         if alive:
             self._event(node, "alive")
-        elif not proc.stopping and not self._stop.is_set():
+        elif not proc.stopping and not self._stopping:
             self._event(node, "liveliness lost", logging.WARNING)
 
     def _on_stats(self, msg: Any) -> None:
@@ -371,7 +382,7 @@ class Supervisor:
         (default: ``supervisor.startup_timeout_s``)."""
         timeout = self.cfg.supervisor.startup_timeout_s if timeout_s is None else timeout_s
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not self._stop.is_set():
+        while time.monotonic() < deadline and not self._stopping:
             self.poll()
             if len(self.alive()) == len(self._procs):
                 return True
@@ -383,9 +394,11 @@ class Supervisor:
         return all(p.report.alive or (p.ended and p.restart_at is None)
                    for p in self._procs.values())
 
-    def request_stop(self) -> None:
-        """Ask :meth:`run` to stop (thread- and signal-safe)."""
-        self._stop.set()
+    def request_stop(self, reason: str | None = None) -> None:
+        """Ask :meth:`run` to stop; ``reason`` is logged by :meth:`run`. Thread- and
+        signal-safe: it only assigns attributes (no lock, no logging)."""
+        self._stop_reason = reason
+        self._stopping = True
 
     def poll(self) -> None:
         """Handle ended processes and due restarts once."""
@@ -408,7 +421,7 @@ class Supervisor:
                     proc.report.failed = True
                 pol = proc.spec.restart
                 again = (pol.policy == "always" or (pol.policy == "on-failure" and failed))
-                if again and proc.restarts < pol.max_restarts and not self._stop.is_set():
+                if again and proc.restarts < pol.max_restarts and not self._stopping:
                     proc.restarts += 1
                     proc.restart_at = now + pol.backoff_s
                     self._event(proc.spec.name, f"restarting in {pol.backoff_s:g} s "
@@ -416,7 +429,7 @@ class Supervisor:
                 elif failed and self.cfg.supervisor.on_failure == "stop":
                     self._event("supervisor", f"{proc.spec.name} failed; stopping "
                                 "(supervisor.on_failure: stop)", logging.ERROR)
-                    self._stop.set()
+                    self._stopping = True
             if proc.ended and proc.restart_at is not None and now >= proc.restart_at:
                 self._spawn(proc)
 
@@ -424,7 +437,7 @@ class Supervisor:
         """Watch until the duration is over (from all nodes alive), a stop is requested, every
         node has ended, or the start-up timeout passes without every node alive."""
         startup = self.cfg.supervisor.startup_timeout_s
-        while not self._stop.is_set():
+        while not self._stopping:
             self.poll()
             now = time.monotonic()
             if self._up_at is None and now - self._t0 > startup:
@@ -442,6 +455,8 @@ class Supervisor:
                 self._event("supervisor", "every node has ended")
                 break
             time.sleep(_POLL_S)
+        if self._stop_reason is not None:
+            self._event("supervisor", f"{self._stop_reason}: stopping", logging.WARNING)
 
     def _stop_group(self, procs: list[_Proc]) -> None:
         """Stop request, then SIGTERM, then SIGKILL, ``grace_s`` apart; join them all."""
@@ -475,7 +490,7 @@ class Supervisor:
         if self._closed:
             return self.result if self.result is not None else self.summary()
         self._closed = True
-        self._stop.set()
+        self._stopping = True
         if self._started:
             for proc in self._procs.values():
                 proc.restart_at = None
@@ -606,8 +621,7 @@ def up(cfg: RuntimeConfig, mock: bool = False, duration: float | None = None, *,
     if threading.current_thread() is threading.main_thread():
         def on_signal(signum: int, frame: Any) -> None:
             del frame  # Unused.
-            logger.warning("%s: stopping", signal.Signals(signum).name)
-            sup.request_stop()
+            sup.request_stop(signal.Signals(signum).name)
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             handlers[sig] = signal.signal(sig, on_signal)

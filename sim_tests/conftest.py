@@ -50,7 +50,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> Tiny:
     # 30 steps: about a second, and enough that the outputs follow the inputs visibly.
     train_latent(TrainConfig(robots=("tiago_dual", "kinova_gen3"), steps=30, checkpoint_every=30,
                              batch=BatchConfig(human=64, robot=64, triplets=128, temporal=16),
-                             model=ModelConfig(hidden=48, layers=3),
+                             model=ModelConfig(hidden=48, layers=3, mask_absent=True),
                              eval=EvalConfig(every=30, poses=32)),
                  latent, progress=Progress(30, stream=io.StringIO()))
     pcfg = PolicyTrainConfig(steps=20, batch=64, model=PolicyModelConfig(hidden=32, layers=3),

@@ -292,10 +292,47 @@ def test_arch_rebuilds_the_same_structure():
         LatentSpaceModel.from_arch({**model.arch(), "colour": 1})
 
 
+def test_checkpoints_from_before_mask_absent_load_without_it():
+    arch = tiny().arch()
+    del arch["mask_absent"]
+    assert LatentSpaceModel.from_arch(arch).mask_absent is False
+
+
+# ---------------------------------------------------------------------------------- masks
+def test_masked_decoders_ignore_the_subspaces_of_absent_segments():
+    model = tiny(mask_absent=True).eval()
+    z = torch.rand(6, model.latent_dim) * 2 - 1
+    other = z.clone()
+    other[:, model.segment_slice("LA")] = torch.rand(6, 16) * 2 - 1   # arm has no LA
+    other[:, model.segment_slice("LL")] = torch.rand(6, 16) * 2 - 1   # arm, bimanual: no LL
+    with torch.no_grad():
+        assert torch.equal(model.decode_robot("arm", z), model.decode_robot("arm", other))
+        bim = model.decode_robot("bimanual", z)
+        moved = z.clone()
+        moved[:, model.segment_slice("LL")] = -z[:, model.segment_slice("LL")]
+        assert torch.equal(bim, model.decode_robot("bimanual", moved))
+        # A segment the robot has does change its decoding; every segment of "legged" does.
+        assert not torch.equal(bim, model.decode_robot("bimanual", other))
+        assert not torch.equal(model.decode_robot("legged", z),
+                               model.decode_robot("legged", moved))
+    assert model.decoder_mask("legged") is None
+    m = model.decoder_mask("arm")
+    assert m.sum() == 16 and torch.all(m[model.segment_slice("RA")] == 1)
+    groups = model.decoder_groups(["legged", "arm", "bimanual", "arm"])
+    assert [names for _, names in groups] == [["legged"], ["arm", "arm"], ["bimanual"]]
+
+
+def test_the_coupled_model_has_no_decoder_masks():
+    model = tiny(coupled=True, mask_absent=True)
+    assert not model.mask_absent and model.decoder_mask("arm") is None
+    assert model.arch()["mask_absent"] is False
+
+
 # ---------------------------------------------------------------------------------- inference
-@pytest.mark.parametrize("embed_layers", [1, 2])
-def test_retargeter_matches_the_model(embed_layers):
-    model = tiny(embed_layers=embed_layers, embed_hidden=16).eval()
+@pytest.mark.parametrize(("embed_layers", "mask_absent"), [(1, False), (2, False), (1, True),
+                                                           (2, True)])
+def test_retargeter_matches_the_model(embed_layers, mask_absent):
+    model = tiny(embed_layers=embed_layers, embed_hidden=16, mask_absent=mask_absent).eval()
     targets = ["legged", "arm", "bimanual"]
     ret = model.export_inference(targets)
     assert isinstance(ret, Retargeter) and ret.out_dim == 9 + 4 + 6

@@ -62,7 +62,7 @@ def tiny_models(root: Path) -> TinyModels:
         folder.mkdir(parents=True, exist_ok=True)
         cfg = TrainConfig(robots=("tiago_dual", "kinova_gen3"), steps=80, checkpoint_every=80,
                           batch=BatchConfig(human=96, robot=96, triplets=256, temporal=32),
-                          model=ModelConfig(hidden=48, layers=3),
+                          model=ModelConfig(hidden=48, layers=3, mask_absent=True),
                           eval=EvalConfig(every=80, poses=64), loss=LossConfig(fk_consistency=1.0))
         torch.manual_seed(0)
         train_latent(cfg, latent, force=True, progress=_quiet(cfg.steps))

@@ -36,7 +36,8 @@ def checkpoint(tmp_path_factory):
     out = tmp_path_factory.mktemp("ck") / "tiny.pt"
     cfg = TrainConfig(robots=("tiago_dual", "kinova_gen3"), steps=4, checkpoint_every=4,
                       batch=BatchConfig(human=64, robot=64, triplets=128, temporal=16),
-                      model=ModelConfig(hidden=32, layers=3), eval=EvalConfig(every=4, poses=32))
+                      model=ModelConfig(hidden=32, layers=3, mask_absent=True),
+                      eval=EvalConfig(every=4, poses=32))
     train_latent(cfg, out, progress=Progress(4, stream=_Quiet()))
     return out
 

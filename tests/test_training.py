@@ -44,7 +44,8 @@ def _progress(total: int) -> Progress:
     return Progress(total, stream=_Quiet())
 
 
-def test_training_lowers_every_loss():
+@pytest.mark.parametrize("mask_absent", [False, True])
+def test_training_lowers_every_loss(mask_absent):
     from xcontrol.model.latent import LatentSpaceModel
     from xcontrol.representation.features import BODY_DIM
     from xcontrol.robots.catalog import load_robot
@@ -53,7 +54,7 @@ def test_training_lowers_every_loss():
     cfg = _cfg(80)
     robots = {n: load_robot(n) for n in cfg.robots}
     model = LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
-                             hidden=48, layers=3)
+                             hidden=48, layers=3, mask_absent=mask_absent)
     trainer = LatentTrainer(model, robots, list(cfg.robots), cfg, HumanData(cfg.human_data, 0))
     history = [trainer.step() for _ in range(cfg.steps)]
     for key in ("triplet", "rec", "ltc", "temp", "fkc", "total"):
@@ -140,8 +141,14 @@ def test_shipped_training_configs_load():
     from pathlib import Path
 
     folder = Path(__file__).resolve().parents[1] / "configs" / "train"
-    files = [folder / "default.yaml", folder / "coupled.yaml"]
+    files = [folder / "default.yaml", folder / "coupled.yaml", folder / "no_fkc.yaml"]
+    default = load_train_config(files[0])
+    assert default.model.mask_absent and default.loss.fk_consistency > 0
     for f in files:
         cfg = load_train_config(f)
         assert cfg.robots == ("tiago_dual", "kinova_gen3", "g1", "jvrc")
         assert cfg.model.coupled == (f.stem == "coupled")
+        # An ablation changes one thing and nothing else.
+        changed = {"coupled": {"model"}, "no_fkc": {"loss"}, "default": set()}[f.stem]
+        assert {k for k in ("model", "loss", "batch", "steps", "lr", "seed", "human_data")
+                if getattr(cfg, k) != getattr(default, k)} == changed

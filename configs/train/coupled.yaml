@@ -1,14 +1,12 @@
-# Ablation: the coupled (one 80-D whole-body space) variant of default.yaml.
-# (talos is added afterwards with `xcontrol add-robot`). Sized to train in <= 45 min on a 2-core
-# CPU. Loss weights, margin, omega and learning rate are the paper's; fk_consistency is ours
-# (see README, "Default checkpoint").
+# Ablation (paper, Table I): the coupled variant of default.yaml, one 80-D whole-body space.
+# Everything else as in default.yaml (mask_absent has no effect in the coupled model).
 #
-#   xcontrol train --config configs/train/default.yaml --out runs/latent_coupled.pt
+#   xcontrol train --config configs/train/coupled.yaml --out runs/latent_coupled.pt
 robots: [tiago_dual, kinova_gen3, g1, jvrc]
-steps: 9000
+steps: 5000
 seed: 0
 lr: 1.0e-3
-threads: 2
+threads: 1      # one thread: two oversubscribe a shared 2-core CPU, and it lets two runs share it
 checkpoint_every: 500
 batch:
   human: 512        # human poses per step (synthetic generator)
@@ -25,6 +23,7 @@ loss:
   fk_consistency: 5.0
 model:
   coupled: true
+  mask_absent: true   # a robot's decoder reads zeros in the subspaces of segments it lacks (ours)
 human_data:
   synthetic: true
 eval:

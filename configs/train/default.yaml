@@ -1,14 +1,14 @@
 # The shipped default latent space: tiago_dual, kinova_gen3, g1 and jvrc trained end to end
-# (talos is added afterwards with `xcontrol add-robot`). Sized to train in <= 45 min on a 2-core
-# CPU. Loss weights, margin, omega and learning rate are the paper's; fk_consistency is ours
-# (see README, "Default checkpoint").
+# (talos is added afterwards with `xcontrol add-robot`). Trains in <= 45 min on a 2-core CPU.
+# Loss weights, margin, omega and learning rate are the paper's; fk_consistency and mask_absent
+# are ours, each measured against its ablation (README, "Default checkpoint").
 #
 #   xcontrol train --config configs/train/default.yaml --out runs/latent_base.pt
 robots: [tiago_dual, kinova_gen3, g1, jvrc]
-steps: 9000
+steps: 5000
 seed: 0
 lr: 1.0e-3
-threads: 2
+threads: 1      # one thread: two oversubscribe a shared 2-core CPU, and it lets two runs share it
 checkpoint_every: 500
 batch:
   human: 512        # human poses per step (synthetic generator)
@@ -25,6 +25,7 @@ loss:
   fk_consistency: 5.0
 model:
   coupled: false
+  mask_absent: true   # a robot's decoder reads zeros in the subspaces of segments it lacks (ours)
 human_data:
   synthetic: true
 eval:

@@ -32,6 +32,12 @@ it to restrict the whole-body similarity to the segments both embodiments have
 True (every embodiment lives in the body space). In the decoupled model a triplet in subspace k
 is used only when all three embodiments have segment k (the AND of their masks at k).
 
+Absent segments (``mask_absent=True``, beyond the paper): a robot's decoder reads the latent
+with the subspaces of the segments it lacks set to zero, in training and at inference. Without
+it, D_X sees a robot's own encodings there in reconstruction, but a human's values (the left arm,
+the legs, ...) when retargeting, and the decoded arm of a single-arm robot moved with the
+human's legs. Robots with the same segments share one D_X pass.
+
 For real-time use, :meth:`LatentSpaceModel.export_inference` builds a :class:`Retargeter`: a
 frozen snapshot that maps one source (human features or a robot's joints) to several robots with
 one fused matrix product per layer for all target heads and no dict look-ups per call.
@@ -58,7 +64,9 @@ COUPLED_SPACE = "body"
 
 _ROBOT_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 _ARCH_KEYS = ("human_dim", "coupled", "embed_dim", "subspace_dim", "segments", "hidden",
-              "layers", "embed_layers", "embed_hidden", "robots")
+              "layers", "embed_layers", "embed_hidden", "robots", "mask_absent")
+#: Arch keys that checkpoints written before they existed may lack, with the value they imply.
+_ARCH_DEFAULTS = {"mask_absent": False}
 
 # Activation codes of a fused layer in Retargeter.
 
@@ -231,6 +239,9 @@ class LatentSpaceModel(nn.Module):
         layers: Linear layers of E_h, E_X, D_X (8 in the paper).
         embed_layers: Linear layers of each robot's E_r and D_r (1 or more; see module doc).
         embed_hidden: Hidden units of E_r and D_r when ``embed_layers > 1``.
+        mask_absent: Decoupled model only: a robot's decoder reads the latent with the
+            subspaces of its absent segments set to zero (see module doc). Ignored (False) in
+            the coupled model.
 
     Raises:
         ValueError: A size is not a positive integer or ``segments`` is invalid.
@@ -240,7 +251,8 @@ class LatentSpaceModel(nn.Module):
     def __init__(self, human_dim: int, robots: Sequence[RobotSpec] = (), coupled: bool = False,
                  embed_dim: int = 1024, subspace_dim: int = 16,
                  segments: Sequence[str] = SEGMENTS, hidden: int = 256, layers: int = 8,
-                 embed_layers: int = 1, embed_hidden: int = 256) -> None:
+                 embed_layers: int = 1, embed_hidden: int = 256,
+                 mask_absent: bool = False) -> None:
         super().__init__()
         segments = tuple(segments)
         if (not segments or len(set(segments)) != len(segments)
@@ -262,6 +274,7 @@ class LatentSpaceModel(nn.Module):
         self.layers = layers
         self.embed_layers = embed_layers
         self.embed_hidden = embed_hidden
+        self.mask_absent = bool(mask_absent) and not self.coupled
         self.latent_dim = len(segments) * subspace_dim
         #: E_h: human features -> latent.
         self.human_encoder = MLP(human_dim, self.latent_dim, hidden, layers,
@@ -369,6 +382,33 @@ class LatentSpaceModel(nn.Module):
         ref = next(self.human_encoder.parameters())
         return torch.ones(1, dtype=torch.bool, device=ref.device)
 
+    def decoder_mask(self, name: str) -> torch.Tensor | None:
+        """What robot ``name``'s decoder multiplies the latent by: ``(latent_dim,)`` float with
+        1 on the subspaces of its segments and 0 elsewhere; ``None`` when every subspace is
+        read (``mask_absent`` off, the coupled model, or a robot with every segment)."""
+        if not self.mask_absent:
+            return None
+        spec = self.spec(name)
+        if all(s in spec.segments for s in self.segments):
+            return None
+        ref = next(self.human_encoder.parameters())
+        m = torch.zeros(self.latent_dim, dtype=ref.dtype, device=ref.device)
+        for s in spec.segments:
+            m[self.segment_slice(s)] = 1.0
+        return m
+
+    def decoder_groups(self, names: Sequence[str]) -> list[tuple[torch.Tensor | None, list[str]]]:
+        """``names`` grouped by :meth:`decoder_mask` (robots of one group share one D_X pass),
+        in order of first appearance: ``[(mask or None, [names])]``."""
+        groups: dict[tuple[str, ...] | None, tuple[torch.Tensor | None, list[str]]] = {}
+        for n in names:
+            m = self.decoder_mask(n)
+            key = None if m is None else tuple(self.spec(n).segments)
+            if key not in groups:
+                groups[key] = (m, [])
+            groups[key][1].append(n)
+        return list(groups.values())
+
     # ------------------------------------------------------------------ parameters
     def core_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters of E_h, E_X and D_X."""
@@ -470,17 +510,22 @@ class LatentSpaceModel(nn.Module):
         """
         return self.cross_encoder(self.embed_robot(name, q))
 
-    def decode_embedding(self, z: torch.Tensor, clamp_latent: bool = True) -> torch.Tensor:
+    def decode_embedding(self, z: torch.Tensor, clamp_latent: bool = True,
+                         mask: torch.Tensor | None = None) -> torch.Tensor:
         """D_X: latent ``(B, latent_dim)`` -> shared embedding ``(B, embed_dim)`` in [-1, 1].
 
         Args:
             z: Latent.
             clamp_latent: Clamp ``z`` into [-1, 1] first (the range D_X is trained on; a
                 policy integrating displacements can leave it).
+            mask: A robot's :meth:`decoder_mask` (``(latent_dim,)``), applied after the clamp;
+                ``None`` reads every subspace.
         """
         self._check(z, self.latent_dim, "latent z")
         if clamp_latent:
             z = torch.clamp(z, -1.0, 1.0)
+        if mask is not None:
+            z = z * mask
         return self.cross_decoder(z)
 
     def decode_robot(self, name: str, z: torch.Tensor, *, normalized: bool = False,
@@ -498,7 +543,7 @@ class LatentSpaceModel(nn.Module):
             Joints ``(B, dof)`` [rad]/[m], inside [lower, upper] for any finite ``z``.
         """
         emb = self.embedding(name)
-        e = self.decode_embedding(z, clamp_latent=clamp_latent)
+        e = self.decode_embedding(z, clamp_latent=clamp_latent, mask=self.decoder_mask(name))
         u = emb.decode_normalized(e)
         return u if normalized else emb.denormalize(u)
 
@@ -524,9 +569,12 @@ class LatentSpaceModel(nn.Module):
             ``{name: (B, dof)}`` joints [rad]/[m].
         """
         names = self.robot_names if names is None else tuple(names)
-        embs = [self.embedding(n) for n in names]
-        e = self.decode_embedding(z)
-        return {n: emb.decode(e) for n, emb in zip(names, embs)}
+        out = {}
+        for mask, group in self.decoder_groups(names):
+            e = self.decode_embedding(z, mask=mask)
+            for n in group:
+                out[n] = self.embedding(n).decode(e)
+        return {n: out[n] for n in names}
 
     def forward(self, x_h: torch.Tensor) -> torch.Tensor:
         """Same as :meth:`encode_human`."""
@@ -557,6 +605,7 @@ class LatentSpaceModel(nn.Module):
                 "embed_dim": self.embed_dim, "subspace_dim": self.subspace_dim,
                 "segments": list(self.segments), "hidden": self.hidden, "layers": self.layers,
                 "embed_layers": self.embed_layers, "embed_hidden": self.embed_hidden,
+                "mask_absent": self.mask_absent,
                 "robots": [spec.to_dict() for spec in self.robots]}
 
     @classmethod
@@ -569,6 +618,7 @@ class LatentSpaceModel(nn.Module):
         """
         if not isinstance(arch, Mapping):
             raise ValueError(f"latent arch must be a mapping, got {type(arch).__name__}")
+        arch = {**_ARCH_DEFAULTS, **arch}
         missing = [k for k in _ARCH_KEYS if k not in arch]
         extra = sorted(set(arch) - set(_ARCH_KEYS))
         if missing or extra:
@@ -580,7 +630,8 @@ class LatentSpaceModel(nn.Module):
                    coupled=bool(arch["coupled"]), embed_dim=arch["embed_dim"],
                    subspace_dim=arch["subspace_dim"], segments=tuple(arch["segments"]),
                    hidden=arch["hidden"], layers=arch["layers"],
-                   embed_layers=arch["embed_layers"], embed_hidden=arch["embed_hidden"])
+                   embed_layers=arch["embed_layers"], embed_hidden=arch["embed_hidden"],
+                   mask_absent=bool(arch["mask_absent"]))
 
 
 def _mlp_steps(mlp: MLP) -> list[FusedStep]:
@@ -590,18 +641,31 @@ def _mlp_steps(mlp: MLP) -> list[FusedStep]:
         raise RobotModelError(f"Retargeter: {e}") from e
 
 
-def _fuse_heads(heads: Sequence[MLP]) -> list[tuple[torch.Tensor, torch.Tensor, int]]:
-    """Fuse parallel MLPs that read the same input into one MLP with a wider output.
+def _fuse_heads(heads: Sequence[MLP], groups: Sequence[int] | None = None, n_groups: int = 1
+                ) -> list[tuple[torch.Tensor, torch.Tensor, int]]:
+    """Fuse parallel MLPs into one MLP with a wider output.
 
-    Layer 0 stacks the heads' weights row-wise (shared input); deeper layers are block
-    diagonal. The last layer has no activation (the caller applies tanh and scaling).
+    The input is ``n_groups`` blocks of the heads' input width side by side; head ``i`` reads
+    block ``groups[i]`` (all block 0 when ``groups`` is None). Layer 0 stacks the heads'
+    weights row-wise, each in its block's columns; deeper layers are block diagonal. The last
+    layer has no activation (the caller applies tanh and scaling).
     """
     per_head = [h.linears() for h in heads]
+    groups = [0] * len(heads) if groups is None else list(groups)
     steps = []
     for i in range(len(per_head[0])):
         ws = [lins[i].weight.detach() for lins in per_head]
         bs = [lins[i].bias.detach() for lins in per_head]
-        w = torch.cat(ws, dim=0) if i == 0 else torch.block_diag(*ws)
+        if i == 0:
+            width = ws[0].shape[1]
+            placed = []
+            for w_h, g in zip(ws, groups):
+                wide = w_h.new_zeros(w_h.shape[0], n_groups * width)
+                wide[:, g * width:(g + 1) * width] = w_h
+                placed.append(wide)
+            w = torch.cat(placed, dim=0)
+        else:
+            w = torch.block_diag(*ws)
         last = i == len(per_head[0]) - 1
         steps.append((w.clone(), torch.cat(bs).clone(), ACT_NONE if last else ACT_ELU))
     return steps
@@ -611,8 +675,9 @@ class Retargeter(nn.Module):
     """A frozen, fused forward path from one source embodiment to several robots.
 
     Built by :meth:`LatentSpaceModel.export_inference`. One call runs the source encoder once,
-    D_X once and all target D_r heads as one fused matrix product per layer, with no dict
-    look-ups and no shape checks (callers pass ``(B, in_dim)`` float tensors of the model's
+    D_X once (on one row per decoder mask group of the targets, see
+    :meth:`LatentSpaceModel.decoder_groups`) and all target D_r heads as one fused matrix
+    product per layer, with no dict look-ups and no shape checks (callers pass ``(B, in_dim)`` float tensors of the model's
     dtype). Call it under ``torch.inference_mode()``. Per-robot joints are
     ``out[:, retargeter.slices[name]]`` or ``retargeter.split(out)``.
 
@@ -630,7 +695,8 @@ class Retargeter(nn.Module):
                  decoder: list[tuple[torch.Tensor, torch.Tensor, int]],
                  src_mid: torch.Tensor | None, src_half: torch.Tensor | None,
                  mid: torch.Tensor, half: torch.Tensor, lower: torch.Tensor,
-                 upper: torch.Tensor) -> None:
+                 upper: torch.Tensor, masks: torch.Tensor | None = None,
+                 n_dx: int = 0) -> None:
         super().__init__()
         self.source = source
         self.targets = tuple(targets)
@@ -653,6 +719,10 @@ class Retargeter(nn.Module):
         self.register_buffer("q_half", half)
         self.register_buffer("q_lower", lower)
         self.register_buffer("q_upper", upper)
+        #: (G, latent_dim) decoder masks, one per group; G = 1 and no mask when None.
+        self.n_groups = 1 if masks is None else int(masks.shape[0])
+        self._n_dx = int(n_dx)
+        self.register_buffer("dec_masks", masks if masks is not None else torch.ones(0))
         self._refresh()
 
     def _refresh(self) -> None:
@@ -685,14 +755,22 @@ class Retargeter(nn.Module):
             encoder = _mlp_steps(src.encoder) + _mlp_steps(model.cross_encoder)
             src_mid, src_half = src.q_mid.clone(), src.q_half.clone()
             in_dim = src.spec.dof
-        decoder = _mlp_steps(model.cross_decoder) + _fuse_heads([e.decoder for e in embs])
+        groups = model.decoder_groups(targets)
+        group_of = {n: g for g, (_, names) in enumerate(groups) for n in names}
+        masks = None
+        if len(groups) > 1 or groups[0][0] is not None:
+            ones = torch.ones(model.latent_dim, dtype=model.human_encoder.linears()[0].weight.dtype)
+            masks = torch.stack([ones if m is None else m.detach().clone() for m, _ in groups])
+        dx = _mlp_steps(model.cross_decoder)
+        decoder = dx + _fuse_heads(
+            [e.decoder for e in embs], [group_of[n] for n in targets], len(groups))
 
         def cat(attr: str) -> torch.Tensor:
             return torch.cat([getattr(e, attr) for e in embs]).clone()
 
         return cls(source, targets, [e.spec.dof for e in embs], in_dim, encoder, decoder,
                    src_mid, src_half, cat("q_mid"), cat("q_half"), cat("q_lower"),
-                   cat("q_upper"))
+                   cat("q_upper"), masks, len(dx))
 
     @staticmethod
     def _run(h: torch.Tensor, steps: list[FusedStep]) -> torch.Tensor:
@@ -708,7 +786,16 @@ class Retargeter(nn.Module):
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Latent ``(B, latent_dim)`` (clamped into [-1, 1]) -> all targets' joints
         ``(B, out_dim)`` [rad]/[m], each inside its limits."""
-        u = torch.tanh(self._run(torch.clamp(z, -1.0, 1.0), self._dec))
+        z = torch.clamp(z, -1.0, 1.0)
+        if self.n_groups == 1 and not self.dec_masks.numel():
+            u = torch.tanh(self._run(z, self._dec))
+        else:
+            b, g = z.shape[0], self.n_groups
+            # (G*B, latent) rows through D_X, then each head reads its group's embedding.
+            zz = (z[None] * self.dec_masks[:, None]).reshape(g * b, -1)
+            e = run_fused(zz, self._dec[:self._n_dx])
+            e = e.reshape(g, b, -1).transpose(0, 1).reshape(b, -1)
+            u = torch.tanh(run_fused(e, self._dec[self._n_dx:]))
         return torch.clamp(self.q_mid + self.q_half * u, min=self.q_lower, max=self.q_upper)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

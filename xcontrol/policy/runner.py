@@ -452,6 +452,7 @@ class PolicyRunner:
         and the policy decoder; a plain list of F.linear calls per step (no module look-ups).
         Gradients still flow to the *inputs*, which the refinement uses."""
         self._dx = fused_steps(self.latent.cross_decoder)
+        self._dx_mask = self.latent.decoder_mask(self.robot.name)
         dr = fused_steps(emb.decoder)
         w, b, act = dr[-1]
         dr[-1] = (w[self.joints].clone(), b[self.joints].clone(), act)
@@ -469,7 +470,10 @@ class PolicyRunner:
     def decode_arm(self, z: torch.Tensor) -> torch.Tensor:
         """The arm's joints ``(B, n_arm)`` [rad]/[m] for full latents ``(B, latent_dim)``:
         exactly the arm columns of ``latent.decode_robot(robot, z)`` (differentiable in z)."""
-        e = run_fused(torch.clamp(z, -1.0, 1.0), self._dx)
+        z = torch.clamp(z, -1.0, 1.0)
+        if self._dx_mask is not None:
+            z = z * self._dx_mask
+        e = run_fused(z, self._dx)
         u = torch.tanh(run_fused(e, self._dr))
         return torch.clamp(self._q_mid + self._q_half * u, min=self._q_lo, max=self._q_hi)
 

@@ -53,6 +53,8 @@ class ModelConfig:
     hidden: int = 256         # units per hidden layer of E_h, E_X, D_X
     layers: int = 8           # linear layers per MLP
     embed_layers: int = 1     # layers of each robot embedding E_r / D_r
+    mask_absent: bool = False  # decoupled only: a robot's decoder reads zeros in the subspaces
+    #                            of segments it lacks (beyond the paper; see model/latent.py)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -156,18 +156,24 @@ class LatentTrainer:
         hb = featurize(b[:n_t])
         ha_t = HumanBatch(flat=ha.flat[:n_t], feats={s: _take(f, slice(0, n_t))
                                                     for s, f in ha.feats.items()})
-        if self.adapt:
-            with torch.no_grad():
-                e_ab = model.decode_embedding(torch.cat([z_h[:n_t],
-                                                         model.encode_human(hb.flat)]))
-        else:
-            e_h = model.decode_embedding(z_h)
-            losses["ltc"] = (z_h - model.cross_encoder(e_h)).norm(dim=-1).mean()
-            e_ab = torch.cat([e_h[:n_t], model.decode_embedding(model.encode_human(hb.flat))])
+        # D_X of the human pose pairs, once per decoder mask group of the trained robots.
+        e_ab: dict[str, torch.Tensor] = {}
+        with torch.set_grad_enabled(not self.adapt):
+            z_ab = torch.cat([z_h[:n_t], model.encode_human(hb.flat)])
+            e_h = None
+            if not self.adapt:
+                e_h = model.decode_embedding(z_h)
+                losses["ltc"] = (z_h - model.cross_encoder(e_h)).norm(dim=-1).mean()
+            for mask, names in model.decoder_groups(self.train_robots):
+                if mask is None and e_h is not None:
+                    e = torch.cat([e_h[:n_t], model.decode_embedding(z_ab[n_t:])])
+                else:
+                    e = model.decode_embedding(z_ab, mask=mask)
+                e_ab.update({n: e for n in names})
         temp, fkc = [], []
         dt = cfg.human_data.pair_dt_s
         for name in self.train_robots:
-            q_ab = model.embedding(name).decode(e_ab)
+            q_ab = model.embedding(name).decode(e_ab[name])
             f_ab = self._robot_features(name, q_ab)
             f_a = {s: _take(f, slice(0, n_t)) for s, f in f_ab.items()}
             f_b = {s: _take(f, slice(n_t, 2 * n_t)) for s, f in f_ab.items()}
@@ -327,7 +333,7 @@ def train_latent(cfg: TrainConfig, out: Path, *, force: bool = False, resume: bo
         mc = cfg.model
         model = LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
                                  coupled=mc.coupled, hidden=mc.hidden, layers=mc.layers,
-                                 embed_layers=mc.embed_layers)
+                                 embed_layers=mc.embed_layers, mask_absent=mc.mask_absent)
         state, history, previous_wall = None, [], 0.0
     trainer = LatentTrainer(model, robots, list(cfg.robots), cfg, human)
     if state is not None:

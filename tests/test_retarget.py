@@ -120,6 +120,26 @@ def test_eval_retarget_json_has_the_table_fields(checkpoint, motion_file, capsys
     assert rows["ik"]["nds"] < rows["latent"]["nds"]
 
 
+def test_eval_retarget_segments_scores_only_those(checkpoint, motion_file, capsys):
+    def run(*extra):
+        assert main(["eval", "retarget", "--motion", str(motion_file), "--targets", "tiago_dual",
+                     "--checkpoint", str(checkpoint), "--max-frames", "6", "--json",
+                     *extra]) == 0
+        return json.loads(capsys.readouterr().out)["results"][0]
+
+    both, right, left = run(), run("--segments", "RA"), run("--segments", "LA")
+    assert both["segments"] == ["LA", "RA"] and right["segments"] == ["RA"]
+    # Limb angles average over limbs: both arms' mean is the mean of the two arms'.
+    assert both["limb_deg"] == pytest.approx((right["limb_deg"] + left["limb_deg"]) / 2,
+                                             abs=1e-4)
+    assert main(["eval", "retarget", "--motion", str(motion_file), "--targets", "tiago_dual",
+                 "--checkpoint", str(checkpoint), "--segments", "LL"]) == 2
+    assert "do not share segment(s) LL; they share LA, RA" in capsys.readouterr().err
+    assert main(["eval", "retarget", "--motion", str(motion_file), "--targets", "tiago_dual",
+                 "--checkpoint", str(checkpoint), "--segments", "RX"]) == 2
+    assert "unknown segment(s) RX" in capsys.readouterr().err
+
+
 def test_missing_checkpoint_file_is_named(tmp_path, motion_file, capsys):
     missing = tmp_path / "nope.pt"
     assert main(["retarget", "--motion", str(motion_file), "--target", "tiago_dual",

@@ -21,6 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--source", default="human", help="human (default) or a robot name")
     r.add_argument("--method", default="latent", help="latent, ik, or latent,ik for both")
     r.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
+    r.add_argument("--segments", help="comma-separated segments the metrics average over, e.g. "
+                   "RA (default: every segment source and target share)")
     r.add_argument("--stride", type=int, default=1, help="use every N-th frame")
     r.add_argument("--max-frames", type=int, default=0, help="cap frames per motion (0 = all)")
     r.add_argument("--ik-iters", type=int, default=20, help="L-BFGS iterations per IK frame")
@@ -45,6 +47,15 @@ def run_retarget(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     targets = [t for t in args.targets.split(",") if t]
+    segments = None
+    if args.segments:
+        from xcontrol.representation.skeleton import SEGMENTS
+
+        segments = tuple(s for s in args.segments.split(",") if s)
+        bad = [s for s in segments if s not in SEGMENTS]
+        if bad or not segments:
+            raise XControlError(f"--segments: unknown segment(s) {', '.join(bad) or '(none)'}; "
+                                f"use {', '.join(SEGMENTS)}")
     methods = [m for m in args.method.split(",") if m]
     for m in methods:
         if m not in ("latent", "ik"):
@@ -64,7 +75,7 @@ def run_retarget(args: argparse.Namespace) -> int:
         for target in targets:
             for method in methods:
                 rows.append(evaluate_pair(motion, args.source, target, method, latent,
-                                          ik_iters=args.ik_iters))
+                                          ik_iters=args.ik_iters, segments=segments))
     results = aggregate(rows)
     if args.json:
         out = {"checkpoint": str(getattr(latent, "path", "")) if latent else None,

@@ -33,6 +33,7 @@ class RetargetRow:
     method: str
     frames: int
     fps: float
+    segments: tuple[str, ...]
     rs: float
     limb_deg: float
     nds: float
@@ -41,6 +42,7 @@ class RetargetRow:
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        d["segments"] = list(self.segments)
         for k in ("rs", "limb_deg", "nds", "nvs", "ms_per_frame"):
             d[k] = round(float(d[k]), 5)
         return d
@@ -57,8 +59,16 @@ def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFea
 
 
 def evaluate_pair(motion: Motion, source: str, target: str, method: str,
-                  latent: LatentRetargeter | None, ik_iters: int = 20) -> RetargetRow:
-    """One row of the table: ``motion`` from ``source`` (``human`` or a robot) to ``target``."""
+                  latent: LatentRetargeter | None, ik_iters: int = 20,
+                  segments: tuple[str, ...] | None = None) -> RetargetRow:
+    """One row of the table: ``motion`` from ``source`` (``human`` or a robot) to ``target``.
+
+    The target's whole pose is retargeted (and, for IK, solved) over every segment both have;
+    ``segments`` (default: all of those) picks the segments the metrics average over.
+
+    Raises:
+        XControlError: A requested segment is not shared by source and target.
+    """
     tgt = load_robot(target, dtype=torch.float64)
     if source == "human":
         flat, ref = human_motion_features(motion.keypoints, motion.names, tgt.segment_names,
@@ -75,6 +85,11 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
     ref = _subset(ref, tgt.segment_names)
     if not ref:
         raise XControlError(f"{source} and {target} share no segment")
+    scored = tuple(ref) if segments is None else tuple(segments)
+    unknown = [s for s in scored if s not in ref]
+    if unknown:
+        raise XControlError(f"--segments: {source} and {target} do not share segment(s) "
+                            f"{', '.join(unknown)}; they share {', '.join(ref)}")
     frames = motion.frames
     t0 = time.perf_counter()
     if method == "latent":
@@ -92,37 +107,41 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
     else:
         raise XControlError(f"unknown method {method!r}; use latent or ik")
     elapsed = time.perf_counter() - t0
-    out = _robot_features(target, q)
+    out = _subset(_robot_features(target, q), scored)
+    ref = _subset(ref, scored)
     return RetargetRow(
         motion=motion.source, source=source, target=target, method=method, frames=frames,
-        fps=motion.fps, rs=metrics.rs(ref, out), limb_deg=metrics.limb_angle_deg(ref, out),
+        fps=motion.fps, segments=scored, rs=metrics.rs(ref, out), limb_deg=metrics.limb_angle_deg(ref, out),
         nds=metrics.nds(ref, out), nvs=metrics.nvs(ref, out, motion.fps),
         ms_per_frame=1e3 * elapsed / frames)
 
 
 def aggregate(rows: list[RetargetRow]) -> list[dict]:
     """Frame-weighted mean of the rows of each (source, target, method) over the motions."""
-    groups: dict[tuple[str, str, str], list[RetargetRow]] = {}
+    groups: dict[tuple[str, str, str, tuple[str, ...]], list[RetargetRow]] = {}
     for r in rows:
-        groups.setdefault((r.source, r.target, r.method), []).append(r)
+        groups.setdefault((r.source, r.target, r.method, r.segments), []).append(r)
     out = []
-    for (source, target, method), rs in groups.items():
+    for (source, target, method, segments), rs in groups.items():
         w = np.array([r.frames for r in rs], dtype=np.float64)
         avg = {k: float(np.average([getattr(r, k) for r in rs], weights=w))
                for k in ("rs", "limb_deg", "nds", "nvs", "ms_per_frame")}
         out.append({"source": source, "target": target, "method": method,
-                    "motions": [r.motion for r in rs], "frames": int(w.sum()),
+                    "segments": list(segments), "motions": [r.motion for r in rs], "frames": int(w.sum()),
                     **{k: round(v, 5) for k, v in avg.items()}})
     return out
 
 
 def format_table(results: list[dict]) -> str:
     """Table I layout: one line per (source, target, method)."""
-    head = (f"{'source':<12} {'target':<12} {'method':<8} {'frames':>6} {'RS':>8} "
+    head = (f"{'source':<12} {'target':<12} {'method':<8} {'segments':<14} {'frames':>6} "
+            f"{'RS':>8} "
             f"{'limb deg':>9} {'NDS':>8} {'NVS (1/s)':>10} {'ms/frame':>9}")
     lines = [head, "-" * len(head)]
     for r in results:
-        lines.append(f"{r['source']:<12} {r['target']:<12} {r['method']:<8} {r['frames']:>6} "
+        segs = "+".join(r["segments"])
+        lines.append(f"{r['source']:<12} {r['target']:<12} {r['method']:<8} {segs:<14} "
+                     f"{r['frames']:>6} "
                      f"{r['rs']:>8.4f} {r['limb_deg']:>9.3f} {r['nds']:>8.4f} "
                      f"{r['nvs']:>10.4f} {r['ms_per_frame']:>9.3f}")
     return "\n".join(lines)

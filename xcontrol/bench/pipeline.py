@@ -14,9 +14,12 @@ Timestamps are all on the one monotonic clock of this machine:
 * end to end: from just before the frame is read to the ``t_ns`` of the driver's
   :class:`AppliedCommand` that first applies the resulting target (published in the host tick
   that sends it);
-* per bus hop: receive time in this process minus the message's ``t_ns``, for the pose (to a
-  second session here), the joint target (retarget node -> here) and the applied command
-  (driver node -> here);
+* per bus hop: receive time minus the message's ``t_ns`` (stamped in ``Publisher.put``), for
+  every pose (this process -> retarget node), joint target (retarget node -> driver) and applied
+  command (driver -> its listeners) of the run. The receiver is a probe process of its own that
+  only subscribes and records: a callback in this process would wait for the GIL while
+  MediaPipe or the matching computation runs here, and time this process, not the bus. The
+  probe still shares the CPU with the whole pipeline;
 * retarget and driver: time spent inside each node (target ``t_ns`` minus pose arrival;
   applied ``t_ns`` minus target arrival, which includes waiting for the next host tick).
 
@@ -142,6 +145,37 @@ def _open_frames(args: argparse.Namespace, tmp: Path) -> tuple[str, Any, Any]:
     return "motion", MotionSource(motion, loop=True), f"synthetic reaching at {MOTION_FPS:g} Hz"
 
 
+#: Message kinds the hop probe records, in the order of ``hop_ms``.
+_HOPS = ("pose", "target", "applied")
+
+
+def _probe_main(bus: Any, keys: dict[str, str], conn: Any) -> None:
+    """The hop probe (a spawned process): record ``rx - t_ns`` [ns] of every message on
+    ``keys`` (kind -> key) until ``conn`` says stop, then send ``{kind: [ns, ...]}`` back."""
+    from xcontrol.bus import messages as msgs
+    from xcontrol.bus.session import Subscriber, open_session
+
+    types = {"pose": msgs.HumanPose, "target": msgs.JointTarget,
+             "applied": msgs.AppliedCommand}
+    got: dict[str, list[int]] = {k: [] for k in keys}
+
+    def recorder(kind: str) -> Any:
+        out = got[kind]
+
+        def on_message(m: Any) -> None:
+            out.append(time.monotonic_ns() - m.t_ns)
+        return on_message
+
+    with open_session(bus) as session:
+        subs = [Subscriber(session, key, types[kind], recorder(kind))
+                for kind, key in keys.items()]
+        conn.send("ready")
+        conn.recv()
+        for sub in subs:
+            sub.close()
+    conn.send(got)
+
+
 def measure(args: argparse.Namespace) -> dict[str, Any]:
     """Run the pipeline for ``args.frames`` frames; the figures (see the module docstring)."""
     import numpy as np
@@ -199,13 +233,25 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                     f.applied_t, f.applied_rx = m.t_ns, rx
                     return
 
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    probe_conn, child_conn = ctx.Pipe()
+    probe = ctx.Process(target=_probe_main, name="xcontrol-bench-hop-probe", daemon=True,
+                        args=(node_bus(cfg.bus), {"pose": keys.human_pose("bench"),
+                                                  "target": keys.target(robot),
+                                                  "applied": keys.applied(robot)}, child_conn))
+    hop_ns: dict[str, list[int]] = {k: [] for k in _HOPS}
     with tempfile.TemporaryDirectory(prefix="xcontrol-bench-pipeline-") as tmp, \
             Supervisor(cfg, mock=True, log_level=40) as sup:
         kind, source, describe = _open_frames(args, Path(tmp))
+        probe.start()
         try:
             if not sup.wait_alive(180.0):
                 raise RuntimeError(f"the pipeline's nodes did not start: alive "
                                    f"{sorted(sup.alive())} of {list(sup.node_names)}")
+            if not probe_conn.poll(60.0) or probe_conn.recv() != "ready":
+                raise RuntimeError("the hop probe process did not start")
             with open_session(node_bus(cfg.bus)) as session:
                 subs = [Subscriber(session, keys.human_pose("bench"), msgs.HumanPose, on_pose),
                         Subscriber(session, keys.target(robot), msgs.JointTarget, on_target),
@@ -257,19 +303,28 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                 for s in subs:
                     s.close()
                 pub.close()
+            probe_conn.send("stop")
+            if not probe_conn.poll(30.0):
+                raise RuntimeError("the hop probe process did not report")
+            hop_ns = probe_conn.recv()
             status = sup.summary().robots.get(robot)
             rejected = dict(status.rejected) if status is not None else {}
         finally:
             source.close()
+            probe.join(5.0)
+            if probe.is_alive():
+                probe.kill()
+                probe.join()
     with lock:
         done = [f for f in frames if f.applied_t is not None]
         e2e = [(f.applied_t - f.t_frame) * 1e-6 for f in done]
         capture = [(f.t_captured - f.t_frame) * 1e-6 for f in frames]
-        pose_hop = [(f.pose_rx - f.pose_t) * 1e-6 for f in frames if f.pose_rx is not None]
-        target_hop = [(f.target_rx - f.target_t) * 1e-6 for f in frames
-                      if f.target_rx is not None]
-        applied_hop = [(f.applied_rx - f.applied_t) * 1e-6 for f in done
-                       if f.applied_rx is not None]
+        in_bench = {"pose": [(f.pose_rx - f.pose_t) * 1e-6 for f in frames
+                             if f.pose_rx is not None],
+                    "target": [(f.target_rx - f.target_t) * 1e-6 for f in frames
+                               if f.target_rx is not None],
+                    "applied": [(f.applied_rx - f.applied_t) * 1e-6 for f in done
+                                if f.applied_rx is not None]}
         retarget = [(f.target_t - f.pose_t) * 1e-6 - h for f in frames
                     if f.target_t is not None and f.pose_t is not None
                     for h in [((f.pose_rx - f.pose_t) * 1e-6) if f.pose_rx else 0.0]]
@@ -289,12 +344,14 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         "applied_per_s": round(len(done) / span_s, 2),
         "e2e_ms": _stats(e2e), "capture_ms": _stats(capture),
         "retarget_ms": _stats(retarget), "driver_ms": _stats(driver),
-        "hop_ms": {"pose": _stats(pose_hop), "target": _stats(target_hop),
-                   "applied": _stats(applied_hop)},
+        "hop_ms": {k: _stats([v * 1e-6 for v in hop_ns[k]]) for k in _HOPS},
+        "hop_messages": {k: len(hop_ns[k]) for k in _HOPS},
+        # The same hops as received by this (busy) process, for comparison.
+        "hop_in_bench_ms": {k: _stats(in_bench[k]) for k in _HOPS},
         "cpu_count": os.cpu_count(),
     }
     p50 = out["e2e_ms"]["p50"]
-    hops = [out["hop_ms"][k]["p50"] for k in ("pose", "target", "applied")]
+    hops = [out["hop_ms"][k]["p50"] for k in _HOPS]
     out["targets"] = {"e2e_p50_ms": TARGET_E2E_P50_MS, "fps": TARGET_FPS,
                       "hop_p50_ms": TARGET_HOP_P50_MS}
     out["meets_targets"] = {
@@ -336,7 +393,8 @@ def run(args: argparse.Namespace) -> int:
         f"{fmt(out['driver_ms'])}",
         f"  bus hops: pose {fmt(out['hop_ms']['pose'])}; target {fmt(out['hop_ms']['target'])}; "
         f"applied {fmt(out['hop_ms']['applied'])} [target p50 <= {TARGET_HOP_P50_MS:g} ms: "
-        f"{'met' if ok['hop_p50'] else 'missed'}]",
+        f"{'met' if ok['hop_p50'] else 'missed'}] (probe process; as received here, busy: "
+        + "; ".join(f"{k} {fmt(out['hop_in_bench_ms'][k])}" for k in _HOPS) + ")",
     ]
     sys.stdout.write("\n".join(lines) + "\n")
     return 0 if math.isfinite(out["fps"]) else 1

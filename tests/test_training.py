@@ -18,6 +18,7 @@ from xcontrol.training.config import (
     TrainConfig,
     load_train_config,
 )
+from xcontrol.robots.catalog import load_robot
 from xcontrol.training.data import HumanData, featurize
 from xcontrol.training.latent import LatentTrainer, add_robot, robot_spec, train_latent
 from xcontrol.training.progress import Progress
@@ -64,6 +65,28 @@ def test_training_lowers_every_loss(mask_absent):
     ev = trainer.evaluate()
     assert set(ev) == {"tiago_dual", "kinova_gen3"}
     assert all(np.isfinite(v["limb_deg"]) for v in ev.values())
+
+
+def test_cosine_schedule_runs_from_lr_to_lr_final_and_is_constant_without_it():
+    from xcontrol.model.latent import LatentSpaceModel
+
+    def trainer(**kw):
+        cfg = TrainConfig(robots=("kinova_gen3",), steps=101, batch=_BATCH, model=_MODEL,
+                          eval=EvalConfig(every=101, poses=8), **kw)
+        model = LatentSpaceModel(42, [robot_spec(load_robot("kinova_gen3"))], hidden=8,
+                                 layers=2)
+        return LatentTrainer(model, {"kinova_gen3": load_robot("kinova_gen3")},
+                             ["kinova_gen3"], cfg, HumanData(cfg.human_data, 0))
+
+    t = trainer(lr=1e-3, lr_final=1e-4)
+    lrs = [t.learning_rate(i) for i in range(101)]
+    assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-4)
+    assert lrs[50] == pytest.approx(5.5e-4) and all(a >= b for a, b in zip(lrs, lrs[1:]))
+    t.step()
+    assert t.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    assert {trainer().learning_rate(i) for i in (0, 50, 100)} == {1e-3}
+    with pytest.raises(ConfigError, match=r"lr_final must be in \(0, lr = 0.001\]"):
+        trainer(lr=1e-3, lr_final=2e-3)
 
 
 def test_checkpoint_round_trip_and_decoded_joints_inside_limits(tmp_path):

@@ -6,6 +6,7 @@
 steps: 1500
 seed: 1
 lr: 1.0e-3
+lr_final: 1.0e-4   # cosine decay to this at the last step
 threads: 2
 batch:
   human: 512

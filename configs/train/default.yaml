@@ -8,6 +8,7 @@ robots: [tiago_dual, kinova_gen3, g1, jvrc]
 steps: 5000
 seed: 0
 lr: 1.0e-3
+lr_final: 1.0e-4   # cosine decay to this at the last step (ours; the paper keeps 1e-3)
 threads: 1      # one thread: two oversubscribe a shared 2-core CPU, and it lets two runs share it
 checkpoint_every: 500
 batch:

@@ -86,7 +86,9 @@ class TrainConfig:
     robots: tuple[str, ...]               # robots trained end to end
     steps: int = 20000
     seed: int = 0
-    lr: float = 1e-3                      # Adam, constant (paper)
+    lr: float = 1e-3                      # Adam (paper: 1e-3, constant)
+    lr_final: float | None = None         # cosine decay from lr to this at the last step;
+    #                                       None: constant lr (paper)
     threads: int = 0                      # torch threads; 0 = all cores
     checkpoint_every: int = 1000          # steps between checkpoint writes
     batch: BatchConfig = field(default_factory=BatchConfig)
@@ -102,6 +104,8 @@ class TrainConfig:
             raise ConfigError(f"robots: duplicates in {list(self.robots)}")
         if self.steps < 1 or self.lr <= 0:
             raise ConfigError("steps must be >= 1 and lr > 0")
+        if self.lr_final is not None and not 0 < self.lr_final <= self.lr:
+            raise ConfigError(f"lr_final must be in (0, lr = {self.lr}], got {self.lr_final}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -111,6 +115,7 @@ class AdaptConfig:
     steps: int = 3000
     seed: int = 0
     lr: float = 1e-3
+    lr_final: float | None = None         # as in TrainConfig
     threads: int = 0
     batch: BatchConfig = field(default_factory=BatchConfig)
     loss: LossConfig = field(default_factory=LossConfig)

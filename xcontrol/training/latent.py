@@ -118,9 +118,22 @@ class LatentTrainer:
     def _robot_features(self, name: str, q: torch.Tensor) -> dict:
         return self.robots[name].features(q)
 
+    def learning_rate(self, step: int) -> float:
+        """Learning rate of optimisation step ``step`` (0-based): ``cfg.lr``, or a cosine from
+        ``cfg.lr`` at step 0 to ``cfg.lr_final`` at the last step. A function of the step
+        alone, so a resumed run continues the same schedule."""
+        cfg = self.cfg
+        if cfg.lr_final is None or cfg.steps <= 1:
+            return cfg.lr
+        frac = min(step, cfg.steps - 1) / (cfg.steps - 1)
+        return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1.0 + math.cos(math.pi * frac))
+
     def step(self) -> dict[str, float]:
         """Run one optimisation step; returns the (unweighted) losses."""
         cfg, model = self.cfg, self.model
+        lr = self.learning_rate(self.step_count)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         w = cfg.loss
         model.train()
         a, b = self.human.pairs(cfg.batch.human)
@@ -290,7 +303,7 @@ def _run(trainer: LatentTrainer, total_steps: int, out: Path, metadata_fn, progr
         if step % eval_every == 0 or step == total_steps:
             ev = trainer.evaluate()
             history.append({"step": step, "losses": {k: round(v, 5) for k, v in ema.items()},
-                            "heldout": ev})
+                            "lr": trainer.learning_rate(step - 1), "heldout": ev})
             progress.message(f"[held-out @ step {step}] " + "  ".join(
                 f"{n}: {m['limb_deg']:.2f} deg, NDS {m['nds']:.4f}" for n, m in ev.items()))
         if step % checkpoint_every == 0 or step == total_steps:

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from test_policy_training import tiny_models
-from xcontrol.errors import CheckpointError, GoalError
+from xcontrol.errors import CheckpointError, GoalError, XControlError
 from xcontrol.model.checkpoint import load_checkpoint
 from xcontrol.policy.runner import PolicyRunner, PolicySpec, RefineConfig, arm_segment, load_policy
 from xcontrol.robots.catalog import load_robot
@@ -66,6 +66,39 @@ def test_refinement_never_increases_the_final_error(models):
                          refine=True)
         assert one.refined and one.error_m <= one.policy_error_m
         assert np.linalg.norm(runner.ee(one.q[-1]) - one.goal) == pytest.approx(one.error_m)
+
+
+def test_the_joint_stage_only_lowers_the_latent_stages_error(models):
+    runner = _runner(models)
+    q0, goals = _trials(runner, 48, seed=4)
+    latent_only = runner.run_batch(q0, goals, 1.0,
+                                   refine=RefineConfig(iterations=4, joint_iterations=0))
+    both = runner.run_batch(q0, goals, 1.0, refine=RefineConfig(iterations=4,
+                                                                joint_iterations=10))
+    assert np.all(both.error_m <= latent_only.error_m + 1e-7)
+    assert both.error_m.mean() < 0.5 * latent_only.error_m.mean()
+    lo, hi = runner.robot.limits.lower, runner.robot.limits.upper
+    assert np.all(both.q_final >= lo - 1e-6) and np.all(both.q_final <= hi + 1e-6)
+    with pytest.raises(XControlError, match="joint_iterations must be an integer >= 0"):
+        RefineConfig(joint_iterations=-1)
+
+
+def test_the_start_offset_fades_instead_of_jumping(models):
+    """The first frame is one step from the start pose, not the reconstruction error away."""
+    runner = _runner(models)
+    q0 = runner.robot.sample(6, torch.Generator().manual_seed(9)).double().numpy()
+    for q in q0:
+        goal = runner.ee(q) + np.array([0.03, 0.0, 0.03])
+        res = runner.run(q, goal, 1.0, validate=False)
+        with torch.no_grad():
+            z = runner.encode(q)
+            recon = runner.decode_arm(z)[0].double().numpy()
+        offset = np.abs(recon - q[runner.joints]).max()
+        steps = np.abs(np.diff(res.q[:, runner.joints], axis=0)).max(axis=1)
+        assert res.start_jump_rad == pytest.approx(steps[0])
+        assert res.start_jump_rad < 0.2 * offset + 1e-6, (res.start_jump_rad, offset)
+        # No frame moves by more than a fraction of the offset (the fade is smooth).
+        assert steps.max() < 0.25 * offset + 0.05
 
 
 def test_trajectory_moves_only_the_arm_and_records_fk(models):

@@ -259,17 +259,24 @@ def load_policy(path: str | Path | None = None) -> tuple[CVAEPolicy, PolicySpec,
 class RefineConfig:
     """The final latent refinement (beyond the paper).
 
+    Two stages on the final pose, each a damped Gauss-Newton on the EE error that keeps the
+    best iterate per trial: first over the arm latent (through D_X, D_r and FK: the pose stays
+    one the latent space decodes), then over the arm joints themselves, within their limits, for
+    what the decoder cannot express (``joint_iterations``; 0 skips it).
+
     Attributes:
-        iterations: Damped Gauss-Newton steps on the EE error (>= 1).
+        iterations: Latent steps (>= 1).
         damping: Initial damping [arm lengths]; raised 4x after a step that did not help,
             halved after one that did (per trial).
         blend_s: The correction is ramped in over the last ``blend_s`` seconds [s] (0: only the
             last frame changes).
+        joint_iterations: Joint-space steps after the latent ones (>= 0).
     """
 
     iterations: int = 30
     damping: float = 0.1
     blend_s: float = 0.3
+    joint_iterations: int = 15
 
     def __post_init__(self) -> None:
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) \
@@ -280,6 +287,10 @@ class RefineConfig:
             raise XControlError(f"refine damping must be > 0, got {self.damping}")
         if not (math.isfinite(self.blend_s) and self.blend_s >= 0):
             raise XControlError(f"refine blend_s must be >= 0 [s], got {self.blend_s}")
+        if isinstance(self.joint_iterations, bool) or not isinstance(self.joint_iterations, int) \
+                or self.joint_iterations < 0:
+            raise XControlError(f"refine joint_iterations must be an integer >= 0, got "
+                                f"{self.joint_iterations!r}")
 
 
 @dataclass(frozen=True)
@@ -299,8 +310,10 @@ class ReachResult:
             without re-encoding).
         arm: Arm segment moved.
         refined: Whether the refinement ran.
-        start_jump_rad: Largest arm-joint change between the start pose and the first decoded
-            pose [rad]/[m] (the latent model's reconstruction error at the start).
+        start_jump_rad: Largest arm-joint change between the start pose and the first frame
+            [rad]/[m]. The decoded pose of the start latent differs from the start pose by the
+            latent model's reconstruction error; that offset is faded out over the horizon
+            (minimum jerk), so the first frame moves by one step, not by the offset.
         wall_s: Computation time [s].
     """
 
@@ -624,14 +637,28 @@ class PolicyRunner:
         return q
 
     # ------------------------------------------------------------------ the loop
+    @staticmethod
+    def _fade(steps: int) -> torch.Tensor:
+        """(steps,) weight of the start offset at frames 1..steps: minimum jerk from 1 to 0."""
+        tau = torch.arange(1, steps + 1, dtype=torch.float32) / steps
+        return 1.0 - (10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5)
+
+    def _with_offset(self, q_arm: torch.Tensor, offset: torch.Tensor, w: torch.Tensor
+                     ) -> torch.Tensor:
+        """Decoded arm joints plus ``w`` times the start offset, inside the limits."""
+        return torch.clamp(q_arm + w[..., None] * offset, min=self._q_lo, max=self._q_hi)
+
     def _rollout(self, q0: torch.Tensor, z0: torch.Tensor, goal: torch.Tensor, steps: int,
                  record: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list]:
         """The autoregressive loop, batched: returns final (q, ee, z) and the recorded
-        (q, ee, z) per step when ``record``."""
+        (q, ee, z) per step when ``record``. The start offset (start pose minus the decoded
+        start latent) fades out over the steps; the final pose is the decoded one."""
         q = q0.clone()
         z = z0.clone()
         za = z[:, self.z_slice].clone()
         ee = self._keypoints(q)[:, self.wrist_index]
+        offset = q0[:, self.joints] - self.decode_arm(z0)
+        fade = self._fade(steps)
         frames = []
         scale = 1.0 / self.arm_length
         for k in range(steps):
@@ -639,11 +666,48 @@ class PolicyRunner:
             v = (goal - ee) * (scale / remaining)
             za = torch.clamp(za + self.policy_step(za, v), -1.0, 1.0)
             z[:, self.z_slice] = za
-            q[:, self.joints] = self.decode_arm(z)
+            q[:, self.joints] = self._with_offset(self.decode_arm(z), offset, fade[k])
             ee = self._keypoints(q)[:, self.wrist_index]
             if record:
                 frames.append((q.clone(), ee.clone(), z.clone()))
         return q, ee, z, frames
+
+    def _polish(self, q: torch.Tensor, goal: torch.Tensor, cfg: RefineConfig
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Damped Gauss-Newton on the EE error over the arm joints, clamped to their limits,
+        best iterate per trial. Returns the polished (q, error [m])."""
+        scale = 1.0 / self.arm_length
+
+        def forward(qa: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            qq = q.clone()
+            qq[:, self.joints] = qa
+            return qq, self.robot.keypoints(qq)[:, self.wrist_index].to(q.dtype)
+
+        best_a = q[:, self.joints].detach().clone()
+        with torch.no_grad():
+            best_q, ee = forward(best_a)
+        best_err = (goal - ee).norm(dim=1)
+        lam = torch.full_like(best_err, cfg.damping)
+        eye = torch.eye(3, dtype=q.dtype)
+        for _ in range(cfg.joint_iterations):
+            x = best_a.clone().requires_grad_(True)
+            _, ee = forward(x)
+            rows = [torch.autograd.grad(ee[:, c].sum(), x, retain_graph=c < 2)[0]
+                    for c in range(3)]
+            J = torch.stack(rows, dim=1) * scale                         # (B, 3, n_arm)
+            e = ((goal - ee) * scale).detach()
+            A = J @ J.transpose(1, 2) + (lam ** 2)[:, None, None] * eye
+            step = (J.transpose(1, 2) @ torch.linalg.solve(A, e[..., None]))[..., 0]
+            cand = torch.clamp(best_a + step, min=self._q_lo, max=self._q_hi)
+            with torch.no_grad():
+                cq, cee = forward(cand)
+                err = (goal - cee).norm(dim=1)
+            better = err < best_err
+            best_a = torch.where(better[:, None], cand, best_a)
+            best_q = torch.where(better[:, None], cq, best_q)
+            best_err = torch.where(better, err, best_err)
+            lam = torch.where(better, lam * 0.5, lam * 4.0)
+        return best_q.detach(), best_err.detach()
 
     def _refine(self, q: torch.Tensor, z: torch.Tensor, goal: torch.Tensor,
                 cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -736,15 +800,24 @@ class PolicyRunner:
         cfg = RefineConfig() if refine is True else (refine or None)
         if cfg is not None:
             zr, qr, _ = self._refine(q, z, goal_t, cfg)
-            if not torch.equal(zr, z):
+            if cfg.joint_iterations:
+                qr, _ = self._polish(qr, goal_t, cfg)
+            if not torch.equal(qr, q):
                 zs = torch.cat([f[2] for f in frames])
                 m = min(steps, max(1, int(round(cfg.blend_s * self.rate_hz))))
                 tau = torch.arange(1, m + 1, dtype=torch.float32) / m
                 ramp = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5            # minimum jerk
                 zb = zs[-m:] + ramp[:, None] * (zr - z)[0]
                 with torch.no_grad():
+                    offset = torch.as_tensor(q0[self.joints], dtype=torch.float32)[None] \
+                        - self.decode_arm(z0)
                     qb = torch.as_tensor(q0, dtype=torch.float32).repeat(m, 1)
-                    qb[:, self.joints] = self.decode_arm(zb)
+                    qb[:, self.joints] = self._with_offset(self.decode_arm(zb), offset[0],
+                                                           self._fade(steps)[-m:])
+                    # What the latent cannot express (the joint stage) ramps in the same way.
+                    polish = qr[0, self.joints] - self.decode_arm(zr)[0]
+                    qb[:, self.joints] = torch.clamp(qb[:, self.joints] + ramp[:, None] * polish,
+                                                     min=self._q_lo, max=self._q_hi)
                     qb[-1] = qr[0]
                 qb64 = qb.double().numpy()
                 eeb = np.stack([self.ee(row) for row in qb64])
@@ -803,6 +876,8 @@ class PolicyRunner:
         if cfg is not None:
             t1 = time.perf_counter()
             _, q, err = self._refine(q, z, gt, cfg)
+            if cfg.joint_iterations:
+                q, err = self._polish(q, gt, cfg)
             with torch.no_grad():
                 ee = self.robot.keypoints(q)[:, self.wrist_index].to(q.dtype)
             rwall = time.perf_counter() - t1

@@ -352,6 +352,29 @@ def test_retargeter_matches_the_model(embed_layers, mask_absent):
                                    rtol=0, atol=1e-5)
 
 
+@pytest.mark.parametrize("mask_absent", [False, True])
+def test_a_robot_sources_absent_segments_take_the_fill(mask_absent):
+    model = tiny(mask_absent=mask_absent).eval()
+    fill = torch.linspace(-0.9, 0.9, model.latent_dim)
+    q = torch.rand(4, 4) * 2 - 1
+    with torch.no_grad():
+        z = model.encode_robot("arm", q)
+        filled = model.fill_absent("arm", z, fill)
+        ra = model.segment_slice("RA")
+        assert torch.equal(filled[:, ra], z[:, ra])                     # arm has RA only
+        for seg in ("LA", "TK", "LL", "RL"):
+            sl = model.segment_slice(seg)
+            assert torch.equal(filled[:, sl], fill[sl].expand(4, -1))
+        rt = model.export_inference(["legged", "bimanual"], source="arm", fill=fill)
+        torch.testing.assert_close(rt.encode(q), filled, rtol=0, atol=1e-6)
+        expect = model.retarget_all(filled, ["legged", "bimanual"])
+        for name, part in zip(rt.targets, rt.split(rt(q))):
+            torch.testing.assert_close(part, expect[name], rtol=0, atol=1e-5)
+    coupled = tiny(coupled=True)
+    zc = torch.rand(2, coupled.latent_dim)
+    assert torch.equal(coupled.fill_absent("arm", zc, fill), zc)
+
+
 def test_retargeter_is_a_snapshot_and_moves_with_to():
     model = tiny().eval()
     ret = model.export_inference(["arm"])

@@ -409,6 +409,24 @@ class LatentSpaceModel(nn.Module):
             groups[key][1].append(n)
         return list(groups.values())
 
+    def fill_absent(self, name: str, z: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
+        """``z`` with the subspaces of the segments robot ``name`` lacks set to ``fill``'s.
+
+        A robot's encoding says nothing about segments it does not have; before decoding it to
+        a robot that has them (robot-to-robot retargeting), they take a neutral value, e.g. a
+        standing human's latent (:meth:`xcontrol.retarget.latent.LatentRetargeter.neutral`).
+        The coupled model has no subspaces to fill: ``z`` is returned unchanged.
+
+        Args:
+            name: The source robot.
+            z: Latents ``(B, latent_dim)``.
+            fill: ``(latent_dim,)`` values to take.
+        """
+        if self.coupled:
+            return z
+        keep = self.segment_mask(name).repeat_interleave(self.subspace_dim).to(z.dtype)
+        return z * keep + fill.to(z.dtype) * (1.0 - keep)
+
     # ------------------------------------------------------------------ parameters
     def core_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters of E_h, E_X and D_X."""
@@ -582,13 +600,15 @@ class LatentSpaceModel(nn.Module):
 
     # ------------------------------------------------------------------ inference export
     def export_inference(self, targets: Sequence[str] | None = None,
-                         source: str = "human") -> Retargeter:
+                         source: str = "human", fill: torch.Tensor | None = None) -> Retargeter:
         """A fused, frozen :class:`Retargeter` from ``source`` to ``targets``.
 
         Args:
             targets: Target robots, in output order; all robots when ``None``.
             source: ``"human"`` (input: human features ``(B, human_dim)``) or a robot name
                 (input: that robot's joints ``(B, dof)``).
+            fill: A robot source only: ``(latent_dim,)`` values for the subspaces of segments
+                the source lacks (see :meth:`fill_absent`); ``None`` keeps its encoding.
 
         Returns:
             A snapshot on the model's device and dtype; later training does not change it.
@@ -596,7 +616,7 @@ class LatentSpaceModel(nn.Module):
         Raises:
             RobotModelError: An unknown robot, or no targets.
         """
-        return Retargeter.from_model(self, targets, source)
+        return Retargeter.from_model(self, targets, source, fill)
 
     # ------------------------------------------------------------------ architecture
     def arch(self) -> dict[str, Any]:
@@ -696,7 +716,8 @@ class Retargeter(nn.Module):
                  src_mid: torch.Tensor | None, src_half: torch.Tensor | None,
                  mid: torch.Tensor, half: torch.Tensor, lower: torch.Tensor,
                  upper: torch.Tensor, masks: torch.Tensor | None = None,
-                 n_dx: int = 0) -> None:
+                 n_dx: int = 0, src_keep: torch.Tensor | None = None,
+                 src_fill: torch.Tensor | None = None) -> None:
         super().__init__()
         self.source = source
         self.targets = tuple(targets)
@@ -722,6 +743,10 @@ class Retargeter(nn.Module):
         #: (G, latent_dim) decoder masks, one per group; G = 1 and no mask when None.
         self.n_groups = 1 if masks is None else int(masks.shape[0])
         self._n_dx = int(n_dx)
+        #: A robot source's kept subspaces (1) and the fill of the others, both (latent_dim,).
+        self.has_fill = src_keep is not None
+        self.register_buffer("src_keep", src_keep if src_keep is not None else torch.ones(0))
+        self.register_buffer("src_fill", src_fill if src_fill is not None else torch.zeros(0))
         self.register_buffer("dec_masks", masks if masks is not None else torch.ones(0))
         self._refresh()
 
@@ -740,7 +765,7 @@ class Retargeter(nn.Module):
 
     @classmethod
     def from_model(cls, model: LatentSpaceModel, targets: Sequence[str] | None,
-                   source: str) -> Retargeter:
+                   source: str, fill: torch.Tensor | None = None) -> Retargeter:
         """See :meth:`LatentSpaceModel.export_inference`."""
         targets = model.robot_names if targets is None else tuple(targets)
         if not targets:
@@ -768,9 +793,14 @@ class Retargeter(nn.Module):
         def cat(attr: str) -> torch.Tensor:
             return torch.cat([getattr(e, attr) for e in embs]).clone()
 
+        keep = part = None
+        if source != "human" and fill is not None and not model.coupled:
+            keep = model.segment_mask(source).repeat_interleave(model.subspace_dim).to(
+                src_mid.dtype)
+            part = (fill.detach().to(keep.dtype) * (1.0 - keep)).clone()
         return cls(source, targets, [e.spec.dof for e in embs], in_dim, encoder, decoder,
                    src_mid, src_half, cat("q_mid"), cat("q_half"), cat("q_lower"),
-                   cat("q_upper"), masks, len(dx))
+                   cat("q_upper"), masks, len(dx), keep, part)
 
     @staticmethod
     def _run(h: torch.Tensor, steps: list[FusedStep]) -> torch.Tensor:
@@ -781,7 +811,8 @@ class Retargeter(nn.Module):
         latent ``(B, latent_dim)`` in [-1, 1]."""
         if self.has_source_norm:
             x = (x - self.src_mid) / self.src_half
-        return self._run(x, self._enc)
+        z = self._run(x, self._enc)
+        return z * self.src_keep + self.src_fill if self.has_fill else z
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Latent ``(B, latent_dim)`` (clamped into [-1, 1]) -> all targets' joints

@@ -201,7 +201,7 @@ class RetargetPlan:
         from xcontrol.bus.messages import LATENT_SHAPE, joint_names_hash
         from xcontrol.model.checkpoint import load_checkpoint
         from xcontrol.nodes.frames import frame_graph
-        from xcontrol.retarget.latent import default_checkpoint
+        from xcontrol.retarget.latent import default_checkpoint, neutral_latent
         from xcontrol.robots.catalog import load_robot
 
         self.cfg = cfg
@@ -249,7 +249,8 @@ class RetargetPlan:
                           "keypoints" if cfg.robot is not None else "human")
                       for t in self.targets}
         self.human_rt = model.export_inference(human_targets, "human") if human_targets else None
-        self.robot_rt = (model.export_inference(robot_targets, cfg.robot)
+        self.robot_rt = (model.export_inference(robot_targets, cfg.robot,
+                                                fill=neutral_latent(model))
                          if robot_targets else None)
         for t in self.targets:
             if self.paths[t] == "keypoints":

@@ -31,6 +31,7 @@ from xcontrol.representation.skeleton import (
     ARM_KEYPOINTS,
     ARM_SEGMENTS,
     KEYPOINT_INDEX,
+    KEYPOINTS,
     SEGMENT_LIMBS,
     SEGMENTS,
 )
@@ -212,3 +213,19 @@ def human_features(world_kp: torch.Tensor | np.ndarray) -> dict[str, SegmentFeat
     kp = _as_tensor(world_kp)
     R, origin = human_body_frame(kp)
     return body_features(to_body_frame(kp, R, origin))
+
+
+def standing_features() -> torch.Tensor:
+    """(BODY_DIM,) float64 features of a neutral standing human: arms hanging, legs straight.
+
+    The value for segments a source lacks: a motion without legs, or a robot source without
+    the target's segments (see :meth:`xcontrol.model.latent.LatentSpaceModel.neutral_latent`).
+    """
+    pos = {"pelvis": (0, 0, 1.0), "neck": (0, 0, 1.5), "l_shoulder": (0, 0.18, 1.45),
+           "l_elbow": (0, 0.2, 1.17), "l_wrist": (0.02, 0.2, 0.92), "r_shoulder": (0, -0.18, 1.45),
+           "r_elbow": (0, -0.2, 1.17), "r_wrist": (0.02, -0.2, 0.92), "l_hip": (0, 0.1, 0.95),
+           "l_knee": (0, 0.1, 0.52), "l_ankle": (0, 0.1, 0.1), "r_hip": (0, -0.1, 0.95),
+           "r_knee": (0, -0.1, 0.52), "r_ankle": (0, -0.1, 0.1)}
+    kp = torch.tensor([[pos[k] for k in KEYPOINTS]], dtype=torch.float64)
+    return flat_features(body_features(kp))[0]
+

@@ -29,6 +29,7 @@ from xcontrol.representation.features import (
     SegmentFeatures,
     body_features,
     human_body_frame,
+    standing_features,
     to_body_frame,
 )
 from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS, required_keypoints
@@ -44,21 +45,7 @@ def default_checkpoint() -> Path:
     return Path(str(files("xcontrol"))) / "assets" / "latent_default.pt"
 
 
-def _standing_features() -> torch.Tensor:
-    """(42,) features of the neutral standing pose: used for segments a motion lacks."""
-    kp = np.zeros((1, len(KEYPOINTS), 3))
-    pos = {"pelvis": (0, 0, 1.0), "neck": (0, 0, 1.5), "l_shoulder": (0, 0.18, 1.45),
-           "l_elbow": (0, 0.2, 1.17), "l_wrist": (0.02, 0.2, 0.92), "r_shoulder": (0, -0.18, 1.45),
-           "r_elbow": (0, -0.2, 1.17), "r_wrist": (0.02, -0.2, 0.92), "l_hip": (0, 0.1, 0.95),
-           "l_knee": (0, 0.1, 0.52), "l_ankle": (0, 0.1, 0.1), "r_hip": (0, -0.1, 0.95),
-           "r_knee": (0, -0.1, 0.52), "r_ankle": (0, -0.1, 0.1)}
-    for i, k in enumerate(KEYPOINTS):
-        kp[0, i] = pos[k]
-    feats = body_features(torch.as_tensor(kp))
-    return torch.cat([feats[s].flat() for s in SEGMENTS], dim=-1)[0]
-
-
-_STANDING = _standing_features()
+_STANDING = standing_features()
 
 
 def human_motion_features(world_kp: np.ndarray | torch.Tensor, names: tuple[str, ...],
@@ -93,6 +80,16 @@ def human_motion_features(world_kp: np.ndarray | torch.Tensor, names: tuple[str,
     for s in present:
         flat[:, SEGMENT_SLICES[s]] = feats[s].flat()
     return flat.to(torch.float32), feats
+
+
+def neutral_latent(model: LatentSpaceModel) -> torch.Tensor:
+    """(latent_dim,) ``E_h`` of a standing human (:func:`standing_features`), no gradient."""
+    if model.human_dim != BODY_DIM:
+        raise CheckpointError(f"latent model expects {model.human_dim} human features, this "
+                              f"xcontrol computes {BODY_DIM}: a foreign checkpoint")
+    ref = next(model.human_encoder.parameters())
+    with torch.no_grad():
+        return model.encode_human(_STANDING.to(ref.dtype)[None])[0].detach()
 
 
 class LatentRetargeter:
@@ -132,9 +129,17 @@ class LatentRetargeter:
         return {k: v.double().numpy() for k, v in out.items()}
 
     @torch.inference_mode()
+    def neutral(self) -> torch.Tensor:
+        """(latent_dim,) latent of a standing human: what a robot source's absent segments
+        take (:meth:`~xcontrol.model.latent.LatentSpaceModel.fill_absent`)."""
+        return neutral_latent(self.model)
+
+    @torch.inference_mode()
     def robot_to(self, source: str, q: np.ndarray, targets: list[str]) -> dict[str, np.ndarray]:
-        """Joints of each target for (B, dof_source) joints of robot ``source``."""
+        """Joints of each target for (B, dof_source) joints of robot ``source`` (the segments
+        the source lacks take a standing human's latent)."""
         z = self.model.encode_robot(source, torch.as_tensor(q, dtype=torch.float32))
+        z = self.model.fill_absent(source, z, self.neutral())
         out = self.model.retarget_all(z, targets)
         return {k: v.double().numpy() for k, v in out.items()}
 

@@ -1,0 +1,32 @@
+# Variant: default.yaml with the FK-consistency loss three times as strong (15 instead of 5),
+# to measure how far the decoded human poses' EE can be pulled onto the human's.
+#
+#   xcontrol train --config configs/train/fkc15.yaml --out runs/latent_fkc15.pt
+robots: [tiago_dual, kinova_gen3, g1, jvrc]
+steps: 5000
+seed: 0
+lr: 1.0e-3
+lr_final: 1.0e-4   # cosine decay to this at the last step (ours; the paper keeps 1e-3)
+threads: 1      # one thread: two oversubscribe a shared 2-core CPU, and it lets two runs share it
+checkpoint_every: 500
+batch:
+  human: 512        # human poses per step (synthetic generator)
+  robot: 512        # robot poses per robot per step, sampled uniformly and passed through FK
+  triplets: 2048    # random triplets per subspace per step
+  temporal: 256     # human pose pairs decoded to every robot (temporal + FK-consistency losses)
+loss:
+  margin: 0.05
+  omega: 1.0
+  contrastive: 10.0
+  reconstruction: 5.0
+  latent_consistency: 1.0
+  temporal: 0.1
+  fk_consistency: 15.0
+model:
+  coupled: false
+  mask_absent: true   # a robot's decoder reads zeros in the subspaces of segments it lacks (ours)
+human_data:
+  synthetic: true
+eval:
+  every: 500
+  poses: 1024

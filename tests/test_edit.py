@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_policy_training import tiny_models
+from tiny_models import tiny_models
 from xcontrol.errors import MotionFormatError
 from xcontrol.human.motion import Motion
 from xcontrol.human.synthetic import reaching_motion

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_policy_training import tiny_models
+from tiny_models import tiny_models
 from xcontrol.errors import GoalError
 from xcontrol.policy.goals import (
     GripperStep,

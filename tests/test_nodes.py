@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_policy_training import tiny_models
+from tiny_models import tiny_models
 from xcontrol.drivers.mock import MockDriver, MockDriverConfig
 
 from xcontrol.bus import messages as msgs

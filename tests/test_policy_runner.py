@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_policy_training import tiny_models
+from tiny_models import tiny_models
 from xcontrol.errors import CheckpointError, GoalError, XControlError
 from xcontrol.model.checkpoint import load_checkpoint
 from xcontrol.policy.runner import PolicyRunner, PolicySpec, RefineConfig, arm_segment, load_policy

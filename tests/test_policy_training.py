@@ -1,29 +1,23 @@
 """Training the latent policy on human motion: triplets, normalization, checkpoint, CLI.
 
-:func:`tiny_models` (also used by the other policy test files) trains a tiny latent space and a
-tiny policy once per test session and caches them in pytest's session temp folder.
+The tiny models come from :mod:`tiny_models` (shared with the other policy test files).
 """
 
 from __future__ import annotations
 
-import io
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from tiny_models import TINY_POLICY, TinyModels, _quiet, tiny_models
 from xcontrol.errors import CheckpointError, ConfigError
 from xcontrol.human.synthetic import reaching_motion
 from xcontrol.model.checkpoint import load_checkpoint
 from xcontrol.policy.runner import PolicySpec, latent_core_sha256, load_policy
-from xcontrol.training.config import BatchConfig, EvalConfig, LossConfig, ModelConfig, TrainConfig
-from xcontrol.training.latent import train_latent
 from xcontrol.training.policy import (
-    PolicyDataConfig,
-    PolicyEvalConfig,
-    PolicyModelConfig,
     PolicyTrainConfig,
     ReachData,
     _mirror,
@@ -31,44 +25,8 @@ from xcontrol.training.policy import (
     load_policy_config,
     train_policy,
 )
-from xcontrol.training.progress import Progress
 
 REPO = Path(__file__).resolve().parents[1]
-
-#: The tiny policy config every policy test uses (about 4 s on one core).
-TINY_POLICY = PolicyTrainConfig(
-    steps=300, batch=256, model=PolicyModelConfig(hidden=64, layers=3),
-    data=PolicyDataConfig(synthetic_sequences=300, chunk=100, duration_s=(1.0, 2.0)),
-    eval=PolicyEvalConfig(every=150, sequences=50))
-
-
-def _quiet(total: int) -> Progress:
-    return Progress(total, stream=io.StringIO())
-
-
-@dataclass(frozen=True)
-class TinyModels:
-    latent: Path
-    policy: Path
-    meta: dict
-
-
-def tiny_models(root: Path) -> TinyModels:
-    """A tiny latent space (tiago_dual, kinova_gen3) and a tiny policy in it, trained once per
-    session under ``root`` (pytest's session base temp)."""
-    folder = root / "xcontrol_tiny_policy"
-    latent, policy = folder / "latent.pt", folder / "policy.pt"
-    if not policy.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        cfg = TrainConfig(robots=("tiago_dual", "kinova_gen3"), steps=80, checkpoint_every=80,
-                          batch=BatchConfig(human=96, robot=96, triplets=256, temporal=32),
-                          model=ModelConfig(hidden=48, layers=3, mask_absent=True),
-                          eval=EvalConfig(every=80, poses=64), loss=LossConfig(fk_consistency=1.0))
-        torch.manual_seed(0)
-        train_latent(cfg, latent, force=True, progress=_quiet(cfg.steps))
-        train_policy(TINY_POLICY, latent, policy, force=True, progress=_quiet(TINY_POLICY.steps))
-    _, meta = load_checkpoint(policy, kind="policy")
-    return TinyModels(latent, policy, meta)
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_policy_training import tiny_models
+from tiny_models import tiny_models
 from xcontrol.errors import XControlError
 from xcontrol.evaluation.reach import evaluate_reach, format_report, sample_trials
 from xcontrol.policy.runner import PolicyRunner

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from test_policy_training import tiny_models
+from tiny_models import tiny_models
 
 from xcontrol.bus.session import BusConfig
 from xcontrol.errors import ConfigError

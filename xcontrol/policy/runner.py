@@ -672,50 +672,56 @@ class PolicyRunner:
                 frames.append((q.clone(), ee.clone(), z.clone()))
         return q, ee, z, frames
 
+    def _gauss_newton(self, x0: torch.Tensor, forward: Any, goal: torch.Tensor,
+                      lower: torch.Tensor | float, upper: torch.Tensor | float, iterations: int,
+                      damping: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Damped Gauss-Newton on the EE error over ``x`` (B, n), clamped to [lower, upper],
+        keeping the best iterate per trial. ``forward(x) -> (q, ee)``; the error is measured in
+        arm lengths. Returns the best (x, q, error [m])."""
+        scale = 1.0 / self.arm_length
+        best_x = x0.detach().clone()
+        with torch.no_grad():
+            best_q, ee = forward(best_x)
+        best_err = (goal - ee).norm(dim=1)
+        lam = torch.full_like(best_err, damping)
+        eye = torch.eye(3, dtype=best_x.dtype)
+        for _ in range(iterations):
+            x = best_x.clone().requires_grad_(True)
+            _, ee = forward(x)
+            rows = [torch.autograd.grad(ee[:, c].sum(), x, retain_graph=c < 2)[0]
+                    for c in range(3)]
+            J = torch.stack(rows, dim=1) * scale                         # (B, 3, n)
+            e = ((goal - ee) * scale).detach()                           # (B, 3)
+            A = J @ J.transpose(1, 2) + (lam ** 2)[:, None, None] * eye
+            step = (J.transpose(1, 2) @ torch.linalg.solve(A, e[..., None]))[..., 0]
+            cand = torch.clamp(best_x + step, min=lower, max=upper)
+            with torch.no_grad():
+                cq, cee = forward(cand)
+                err = (goal - cee).norm(dim=1)
+            better = err < best_err
+            best_x = torch.where(better[:, None], cand, best_x)
+            best_q = torch.where(better[:, None], cq, best_q)
+            best_err = torch.where(better, err, best_err)
+            lam = torch.where(better, lam * 0.5, lam * 4.0)
+        return best_x.detach(), best_q.detach(), best_err.detach()
+
     def _polish(self, q: torch.Tensor, goal: torch.Tensor, cfg: RefineConfig
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Damped Gauss-Newton on the EE error over the arm joints, clamped to their limits,
-        best iterate per trial. Returns the polished (q, error [m])."""
-        scale = 1.0 / self.arm_length
-
+        """The joint stage: Gauss-Newton over the arm joints within their limits. Returns the
+        polished (q, error [m])."""
         def forward(qa: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             qq = q.clone()
             qq[:, self.joints] = qa
             return qq, self.robot.keypoints(qq)[:, self.wrist_index].to(q.dtype)
 
-        best_a = q[:, self.joints].detach().clone()
-        with torch.no_grad():
-            best_q, ee = forward(best_a)
-        best_err = (goal - ee).norm(dim=1)
-        lam = torch.full_like(best_err, cfg.damping)
-        eye = torch.eye(3, dtype=q.dtype)
-        for _ in range(cfg.joint_iterations):
-            x = best_a.clone().requires_grad_(True)
-            _, ee = forward(x)
-            rows = [torch.autograd.grad(ee[:, c].sum(), x, retain_graph=c < 2)[0]
-                    for c in range(3)]
-            J = torch.stack(rows, dim=1) * scale                         # (B, 3, n_arm)
-            e = ((goal - ee) * scale).detach()
-            A = J @ J.transpose(1, 2) + (lam ** 2)[:, None, None] * eye
-            step = (J.transpose(1, 2) @ torch.linalg.solve(A, e[..., None]))[..., 0]
-            cand = torch.clamp(best_a + step, min=self._q_lo, max=self._q_hi)
-            with torch.no_grad():
-                cq, cee = forward(cand)
-                err = (goal - cee).norm(dim=1)
-            better = err < best_err
-            best_a = torch.where(better[:, None], cand, best_a)
-            best_q = torch.where(better[:, None], cq, best_q)
-            best_err = torch.where(better, err, best_err)
-            lam = torch.where(better, lam * 0.5, lam * 4.0)
-        return best_q.detach(), best_err.detach()
+        _, best_q, err = self._gauss_newton(q[:, self.joints], forward, goal, self._q_lo,
+                                            self._q_hi, cfg.joint_iterations, cfg.damping)
+        return best_q, err
 
     def _refine(self, q: torch.Tensor, z: torch.Tensor, goal: torch.Tensor,
                 cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Damped Gauss-Newton on the EE error over the arm latent, best iterate per trial.
-
+        """The latent stage: Gauss-Newton over the arm latent (through D_X, D_r and FK).
         Returns the refined (z, q, error [m]) per trial."""
-        scale = 1.0 / self.arm_length
-
         def forward(za: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             zz = z.clone()
             zz[:, self.z_slice] = za
@@ -723,34 +729,11 @@ class PolicyRunner:
             qq[:, self.joints] = self.decode_arm(zz)
             return qq, self.robot.keypoints(qq)[:, self.wrist_index].to(q.dtype)
 
-        za = z[:, self.z_slice].detach().clone()
-        with torch.no_grad():
-            best_q, ee = forward(za)
-        best_z = za.clone()
-        best_err = (goal - ee).norm(dim=1)
-        lam = torch.full_like(best_err, cfg.damping)
-        eye = torch.eye(3, dtype=q.dtype)
-        for _ in range(cfg.iterations):
-            x = best_z.clone().requires_grad_(True)
-            _, ee = forward(x)
-            rows = [torch.autograd.grad(ee[:, c].sum(), x, retain_graph=c < 2)[0]
-                    for c in range(3)]
-            J = torch.stack(rows, dim=1) * scale                         # (B, 3, n_z)
-            e = ((goal - ee) * scale).detach()                           # (B, 3)
-            A = J @ J.transpose(1, 2) + (lam ** 2)[:, None, None] * eye
-            step = (J.transpose(1, 2) @ torch.linalg.solve(A, e[..., None]))[..., 0]
-            cand = torch.clamp(best_z + step, -1.0, 1.0)
-            with torch.no_grad():
-                cq, cee = forward(cand)
-                err = (goal - cee).norm(dim=1)
-            better = err < best_err
-            best_z = torch.where(better[:, None], cand, best_z)
-            best_q = torch.where(better[:, None], cq, best_q)
-            best_err = torch.where(better, err, best_err)
-            lam = torch.where(better, lam * 0.5, lam * 4.0)
+        best_z, best_q, err = self._gauss_newton(z[:, self.z_slice], forward, goal, -1.0, 1.0,
+                                                 cfg.iterations, cfg.damping)
         out_z = z.clone()
         out_z[:, self.z_slice] = best_z
-        return out_z.detach(), best_q.detach(), best_err.detach()
+        return out_z.detach(), best_q, err
 
     def run(self, q_start: np.ndarray, goal: Sequence[float] | np.ndarray, horizon_s: float,
             frame: str = "body", *, latent: np.ndarray | None = None,

@@ -164,7 +164,7 @@ def test_shipped_training_configs_load():
     from pathlib import Path
 
     folder = Path(__file__).resolve().parents[1] / "configs" / "train"
-    files = [folder / f"{n}.yaml" for n in ("default", "coupled", "no_fkc", "fkc15")]
+    files = [folder / f"{n}.yaml" for n in ("default", "coupled", "no_fkc")]
     default = load_train_config(files[0])
     assert default.model.mask_absent and default.loss.fk_consistency > 0
     for f in files:
@@ -172,7 +172,6 @@ def test_shipped_training_configs_load():
         assert cfg.robots == ("tiago_dual", "kinova_gen3", "g1", "jvrc")
         assert cfg.model.coupled == (f.stem == "coupled")
         # An ablation changes one thing and nothing else.
-        changed = {"coupled": {"model"}, "no_fkc": {"loss"}, "fkc15": {"loss"},
-                   "default": set()}[f.stem]
+        changed = {"coupled": {"model"}, "no_fkc": {"loss"}, "default": set()}[f.stem]
         assert {k for k in ("model", "loss", "batch", "steps", "lr", "seed", "human_data")
                 if getattr(cfg, k) != getattr(default, k)} == changed

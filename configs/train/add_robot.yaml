@@ -3,11 +3,11 @@
 #
 #   xcontrol add-robot --checkpoint runs/latent_base.pt --robot talos \
 #       --config configs/train/add_robot.yaml --out xcontrol/assets/latent_default.pt
-steps: 1500
+steps: 3000
 seed: 1
 lr: 1.0e-3
 lr_final: 1.0e-4   # cosine decay to this at the last step
-threads: 2
+threads: 1
 batch:
   human: 512
   robot: 512

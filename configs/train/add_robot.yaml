@@ -5,9 +5,8 @@
 #       --config configs/train/add_robot.yaml --out xcontrol/assets/latent_default.pt
 steps: 3000
 seed: 1
-lr: 1.0e-3
-lr_final: 1.0e-4   # cosine decay to this at the last step
-threads: 1
+lr: 1.0e-3         # constant: measured better for talos than a cosine decay to 1e-4
+threads: 2
 batch:
   human: 512
   robot: 512

@@ -83,6 +83,50 @@ def test_the_joint_stage_only_lowers_the_latent_stages_error(models):
         RefineConfig(joint_iterations=-1)
 
 
+def test_the_refinement_ramp_keeps_the_correction_within_velocity_limits(models):
+    runner = _runner(models)
+    q0, goals = _trials(runner, 6, seed=5)
+    vmax = np.asarray(runner.robot.limits.velocity)[runner.joints]
+    checked = 0
+    for q, g in zip(q0.double().numpy(), goals.double().numpy()):
+        plain = runner.run(q, g, 2.0, validate=False)
+        refined = runner.run(q, g, 2.0, validate=False, refine=True)
+        assert refined.error_m <= plain.error_m
+        correction = np.abs(refined.q[-1] - plain.q[-1])[runner.joints]
+        if 1.875 * np.max(correction / vmax) > 2.0:
+            continue                     # needs more than the horizon: the ramp spans all of it
+        speed = lambda r: np.abs(np.diff(r.q[:, runner.joints], axis=0)) / runner.dt  # noqa: E731
+        # The ramp adds at most the limit's worth of speed to what the policy itself does
+        # (5 % slack: a sampled minimum-jerk ramp peaks slightly above 15/8 x correction / T).
+        assert np.all(speed(refined).max(axis=0) <= speed(plain).max(axis=0) + 1.05 * vmax)
+        checked += 1
+    assert checked >= 3
+
+
+def test_the_intention_is_clipped_to_the_training_range(models):
+    runner = _runner(models)
+    lo, hi = runner._intention_range()
+    mean, std = runner._v_mean[:3], runner._v_std[:3]
+    torch.testing.assert_close(hi - lo, 6.0 * std)
+    torch.testing.assert_close((hi + lo) / 2, mean)
+    seen = []
+    real_step = runner.policy_step
+
+    def spy(z_arm, v):
+        seen.append(v.clone())
+        return real_step(z_arm, v)
+
+    runner.policy_step = spy
+    q0, goals = _trials(runner, 8, seed=6)
+    runner.run_batch(q0, goals, 0.5)
+    v = torch.cat(seen)
+    assert torch.all(v >= lo - 1e-6) and torch.all(v <= hi + 1e-6)
+    assert torch.any(torch.isclose(v, hi) | torch.isclose(v, lo))   # the end of the horizon
+    assert _runner(models, intention_sigma=None)._intention_range() == (None, None)
+    with pytest.raises(XControlError, match="intention_sigma must be > 0"):
+        _runner(models, intention_sigma=0.0)
+
+
 def test_the_start_offset_fades_instead_of_jumping(models):
     """The first frame is one step from the start pose, not the reconstruction error away."""
     runner = _runner(models)

@@ -268,8 +268,10 @@ class RefineConfig:
         iterations: Latent steps (>= 1).
         damping: Initial damping [arm lengths]; raised 4x after a step that did not help,
             halved after one that did (per trial).
-        blend_s: The correction is ramped in over the last ``blend_s`` seconds [s] (0: only the
-            last frame changes).
+        blend_s: The correction is ramped in (minimum jerk) over at least the last ``blend_s``
+            seconds [s] (0: only the last frame changes), and longer where a faster ramp would
+            move a joint beyond its velocity limit (peak ramp speed 15/8 x correction / time;
+            at most the whole horizon).
         joint_iterations: Joint-space steps after the latent ones (>= 0).
     """
 
@@ -382,6 +384,9 @@ class PolicyRunner:
         frame_resolver: Maps ``(frame_name, points (N, 3))`` to the ``base`` frame, for goals in
             named frames; see the module docstring.
         tolerance_m: Distance under which a goal counts as reached [m].
+        intention_sigma: Clip each axis of the intention to the training data's mean plus or
+            minus this many standard deviations (``None``: no clip); see
+            :meth:`_intention_range`.
         strict: Refuse a policy trained on another latent core (else warn).
 
     Raises:
@@ -395,8 +400,12 @@ class PolicyRunner:
                  arm: str = "right", *, spec: PolicySpec | None = None,
                  rate_hz: float | None = None, deterministic: bool = True, seed: int = 0,
                  frame_resolver: FrameResolver | None = None, tolerance_m: float = 0.01,
-                 strict: bool = True) -> None:
+                 strict: bool = True, intention_sigma: float | None = 3.0) -> None:
         self.arm = arm_segment(arm)
+        if intention_sigma is not None and not (math.isfinite(intention_sigma)
+                                                and intention_sigma > 0):
+            raise XControlError(f"intention_sigma must be > 0 or None, got {intention_sigma}")
+        self.intention_sigma = intention_sigma
         self.spec = spec if spec is not None else PolicySpec()
         if self.arm not in robot.segment_names:
             raise GoalError(f"robot {robot.name!r} has no {self.arm} arm; it has segments "
@@ -637,6 +646,16 @@ class PolicyRunner:
         return q
 
     # ------------------------------------------------------------------ the loop
+    def _intention_range(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Per-axis bounds of the intention v [arm lengths/s]: the training data's mean plus
+        or minus ``intention_sigma`` standard deviations (``None``: unbounded). Near the end of
+        the horizon ``(goal - ee) / remaining`` grows without bound; past the range the policy
+        saw it extrapolates into large, jerky latent steps."""
+        if self.intention_sigma is None:
+            return None, None
+        mean, std = self._v_mean[:3], self._v_std[:3]
+        return mean - self.intention_sigma * std, mean + self.intention_sigma * std
+
     @staticmethod
     def _fade(steps: int) -> torch.Tensor:
         """(steps,) weight of the start offset at frames 1..steps: minimum jerk from 1 to 0."""
@@ -661,9 +680,12 @@ class PolicyRunner:
         fade = self._fade(steps)
         frames = []
         scale = 1.0 / self.arm_length
+        v_lo, v_hi = self._intention_range()
         for k in range(steps):
             remaining = (steps - k) * self.dt
             v = (goal - ee) * (scale / remaining)
+            if v_lo is not None:
+                v = torch.clamp(v, min=v_lo, max=v_hi)
             za = torch.clamp(za + self.policy_step(za, v), -1.0, 1.0)
             z[:, self.z_slice] = za
             q[:, self.joints] = self._with_offset(self.decode_arm(z), offset, fade[k])
@@ -735,6 +757,16 @@ class PolicyRunner:
         out_z[:, self.z_slice] = best_z
         return out_z.detach(), best_q, err
 
+    def _blend_frames(self, correction: torch.Tensor, steps: int, cfg: RefineConfig) -> int:
+        """Frames over which a final-pose ``correction`` (dof,) [rad]/[m] is ramped in: at
+        least ``cfg.blend_s``, enough for the minimum-jerk ramp to keep every arm joint within
+        its velocity limit, at most ``steps``."""
+        vmax = torch.as_tensor(np.array(self.robot.limits.velocity)[self.joints],
+                               dtype=correction.dtype)
+        need_s = 1.875 * float((correction[self.joints].abs() / vmax).max())
+        frames = max(cfg.blend_s, need_s) * self.rate_hz
+        return min(steps, max(1, math.ceil(frames - 1e-9)))
+
     def run(self, q_start: np.ndarray, goal: Sequence[float] | np.ndarray, horizon_s: float,
             frame: str = "body", *, latent: np.ndarray | None = None,
             refine: RefineConfig | bool | None = None, validate: bool = True,
@@ -786,21 +818,17 @@ class PolicyRunner:
             if cfg.joint_iterations:
                 qr, _ = self._polish(qr, goal_t, cfg)
             if not torch.equal(qr, q):
-                zs = torch.cat([f[2] for f in frames])
-                m = min(steps, max(1, int(round(cfg.blend_s * self.rate_hz))))
+                # The correction ramps in over the last m frames in joint space (minimum jerk),
+                # on top of the policy's own motion: linear in the joints, so its speed is
+                # bounded as _blend_frames computed.
+                m = self._blend_frames(qr[0] - q[0], steps, cfg)
                 tau = torch.arange(1, m + 1, dtype=torch.float32) / m
                 ramp = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5            # minimum jerk
-                zb = zs[-m:] + ramp[:, None] * (zr - z)[0]
                 with torch.no_grad():
-                    offset = torch.as_tensor(q0[self.joints], dtype=torch.float32)[None] \
-                        - self.decode_arm(z0)
-                    qb = torch.as_tensor(q0, dtype=torch.float32).repeat(m, 1)
-                    qb[:, self.joints] = self._with_offset(self.decode_arm(zb), offset[0],
-                                                           self._fade(steps)[-m:])
-                    # What the latent cannot express (the joint stage) ramps in the same way.
-                    polish = qr[0, self.joints] - self.decode_arm(zr)[0]
-                    qb[:, self.joints] = torch.clamp(qb[:, self.joints] + ramp[:, None] * polish,
-                                                     min=self._q_lo, max=self._q_hi)
+                    qb = torch.stack([f[0][0] for f in frames[-m:]])
+                    qb[:, self.joints] = torch.clamp(
+                        qb[:, self.joints] + ramp[:, None] * (qr[0] - q[0])[self.joints],
+                        min=self._q_lo, max=self._q_hi)
                     qb[-1] = qr[0]
                 qb64 = qb.double().numpy()
                 eeb = np.stack([self.ee(row) for row in qb64])

@@ -87,6 +87,8 @@ def test_cosine_schedule_runs_from_lr_to_lr_final_and_is_constant_without_it():
     assert {trainer().learning_rate(i) for i in (0, 50, 100)} == {1e-3}
     with pytest.raises(ConfigError, match=r"lr_final must be in \(0, lr = 0.001\]"):
         trainer(lr=1e-3, lr_final=2e-3)
+    with pytest.raises(ConfigError, match=r"lr_final must be in \(0, lr = 0.001\]"):
+        AdaptConfig(lr=1e-3, lr_final=2e-3)                       # add-robot checks it too
 
 
 def test_checkpoint_round_trip_and_decoded_joints_inside_limits(tmp_path):

@@ -68,8 +68,6 @@ _ARCH_KEYS = ("human_dim", "coupled", "embed_dim", "subspace_dim", "segments", "
 #: Arch keys that checkpoints written before they existed may lack, with the value they imply.
 _ARCH_DEFAULTS = {"mask_absent": False}
 
-# Activation codes of a fused layer in Retargeter.
-
 
 @dataclass(frozen=True)
 class RobotSpec:
@@ -382,28 +380,27 @@ class LatentSpaceModel(nn.Module):
         ref = next(self.human_encoder.parameters())
         return torch.ones(1, dtype=torch.bool, device=ref.device)
 
-    def decoder_mask(self, name: str) -> torch.Tensor | None:
-        """What robot ``name``'s decoder multiplies the latent by: ``(latent_dim,)`` float with
-        1 on the subspaces of its segments and 0 elsewhere; ``None`` when every subspace is
-        read (``mask_absent`` off, the coupled model, or a robot with every segment)."""
-        if not self.mask_absent:
-            return None
-        spec = self.spec(name)
-        if all(s in spec.segments for s in self.segments):
-            return None
+    def subspace_mask(self, name: str) -> torch.Tensor:
+        """``(latent_dim,)`` float, in the model's dtype: 1 on the subspaces of the segments
+        robot ``name`` has, 0 on the others (decoupled model; see :meth:`segment_mask`)."""
         ref = next(self.human_encoder.parameters())
-        m = torch.zeros(self.latent_dim, dtype=ref.dtype, device=ref.device)
-        for s in spec.segments:
-            m[self.segment_slice(s)] = 1.0
-        return m
+        return self.segment_mask(name).repeat_interleave(self.subspace_dim).to(ref.dtype)
+
+    def decoder_mask(self, name: str) -> torch.Tensor | None:
+        """What robot ``name``'s decoder multiplies the latent by (:meth:`subspace_mask`);
+        ``None`` when every subspace is read (``mask_absent`` off, the coupled model, or a
+        robot with every segment)."""
+        if not self.mask_absent or all(s in self.spec(name).segments for s in self.segments):
+            return None
+        return self.subspace_mask(name)
 
     def decoder_groups(self, names: Sequence[str]) -> list[tuple[torch.Tensor | None, list[str]]]:
         """``names`` grouped by :meth:`decoder_mask` (robots of one group share one D_X pass),
         in order of first appearance: ``[(mask or None, [names])]``."""
-        groups: dict[tuple[str, ...] | None, tuple[torch.Tensor | None, list[str]]] = {}
+        groups: dict[frozenset[str] | None, tuple[torch.Tensor | None, list[str]]] = {}
         for n in names:
             m = self.decoder_mask(n)
-            key = None if m is None else tuple(self.spec(n).segments)
+            key = None if m is None else frozenset(self.spec(n).segments)
             if key not in groups:
                 groups[key] = (m, [])
             groups[key][1].append(n)
@@ -424,7 +421,7 @@ class LatentSpaceModel(nn.Module):
         """
         if self.coupled:
             return z
-        keep = self.segment_mask(name).repeat_interleave(self.subspace_dim).to(z.dtype)
+        keep = self.subspace_mask(name).to(z.dtype)
         return z * keep + fill.to(z.dtype) * (1.0 - keep)
 
     # ------------------------------------------------------------------ parameters
@@ -697,8 +694,8 @@ class Retargeter(nn.Module):
     Built by :meth:`LatentSpaceModel.export_inference`. One call runs the source encoder once,
     D_X once (on one row per decoder mask group of the targets, see
     :meth:`LatentSpaceModel.decoder_groups`) and all target D_r heads as one fused matrix
-    product per layer, with no dict look-ups and no shape checks (callers pass ``(B, in_dim)`` float tensors of the model's
-    dtype). Call it under ``torch.inference_mode()``. Per-robot joints are
+    product per layer, with no dict look-ups and no shape checks (callers pass
+    ``(B, in_dim)`` float tensors of the model's dtype). Call it under ``torch.inference_mode()``. Per-robot joints are
     ``out[:, retargeter.slices[name]]`` or ``retargeter.split(out)``.
 
     Attributes:
@@ -784,8 +781,8 @@ class Retargeter(nn.Module):
         group_of = {n: g for g, (_, names) in enumerate(groups) for n in names}
         masks = None
         if len(groups) > 1 or groups[0][0] is not None:
-            ones = torch.ones(model.latent_dim, dtype=model.human_encoder.linears()[0].weight.dtype)
-            masks = torch.stack([ones if m is None else m.detach().clone() for m, _ in groups])
+            # A group without a mask holds robots with every segment: all ones.
+            masks = torch.stack([model.subspace_mask(names[0]) for _, names in groups])
         dx = _mlp_steps(model.cross_decoder)
         decoder = dx + _fuse_heads(
             [e.decoder for e in embs], [group_of[n] for n in targets], len(groups))
@@ -795,31 +792,26 @@ class Retargeter(nn.Module):
 
         keep = part = None
         if source != "human" and fill is not None and not model.coupled:
-            keep = model.segment_mask(source).repeat_interleave(model.subspace_dim).to(
-                src_mid.dtype)
+            keep = model.subspace_mask(source)
             part = (fill.detach().to(keep.dtype) * (1.0 - keep)).clone()
         return cls(source, targets, [e.spec.dof for e in embs], in_dim, encoder, decoder,
                    src_mid, src_half, cat("q_mid"), cat("q_half"), cat("q_lower"),
                    cat("q_upper"), masks, len(dx), keep, part)
-
-    @staticmethod
-    def _run(h: torch.Tensor, steps: list[FusedStep]) -> torch.Tensor:
-        return run_fused(h, steps)
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Source input ``(B, in_dim)`` (human features, or source joints [rad]/[m]) ->
         latent ``(B, latent_dim)`` in [-1, 1]."""
         if self.has_source_norm:
             x = (x - self.src_mid) / self.src_half
-        z = self._run(x, self._enc)
+        z = run_fused(x, self._enc)
         return z * self.src_keep + self.src_fill if self.has_fill else z
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """Latent ``(B, latent_dim)`` (clamped into [-1, 1]) -> all targets' joints
         ``(B, out_dim)`` [rad]/[m], each inside its limits."""
         z = torch.clamp(z, -1.0, 1.0)
-        if self.n_groups == 1 and not self.dec_masks.numel():
-            u = torch.tanh(self._run(z, self._dec))
+        if not self.dec_masks.numel():
+            u = torch.tanh(run_fused(z, self._dec))
         else:
             b, g = z.shape[0], self.n_groups
             # (G*B, latent) rows through D_X, then each head reads its group's embedding.

@@ -72,6 +72,7 @@ import numpy as np
 import torch
 
 from xcontrol.errors import CheckpointError, GoalError, RobotModelError, XControlError
+from xcontrol.human.synthetic import minimum_jerk
 from xcontrol.model.latent import LatentSpaceModel
 from xcontrol.model.mlp import fused_steps, run_fused
 from xcontrol.model.policy import CVAEPolicy
@@ -483,6 +484,8 @@ class PolicyRunner:
         self._q_half = emb.q_half[self.joints].clone()
         self._q_lo = emb.q_lower[self.joints].clone()
         self._q_hi = emb.q_upper[self.joints].clone()
+        self._v_max = torch.as_tensor(np.array(self.robot.limits.velocity)[self.joints],
+                                      dtype=torch.float32)
         p = self.policy
         self._pol = fused_steps(p.decoder)
         self._z_mean, self._z_std = p.z_mean.clone(), p.z_std.clone()
@@ -657,10 +660,10 @@ class PolicyRunner:
         return mean - self.intention_sigma * std, mean + self.intention_sigma * std
 
     @staticmethod
-    def _fade(steps: int) -> torch.Tensor:
-        """(steps,) weight of the start offset at frames 1..steps: minimum jerk from 1 to 0."""
-        tau = torch.arange(1, steps + 1, dtype=torch.float32) / steps
-        return 1.0 - (10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5)
+    def _ramp(frames: int) -> torch.Tensor:
+        """(frames,) minimum-jerk ramp at frames 1..frames, from near 0 to exactly 1."""
+        tau = np.arange(1, frames + 1, dtype=np.float64) / frames
+        return torch.as_tensor(minimum_jerk(tau), dtype=torch.float32)
 
     def _with_offset(self, q_arm: torch.Tensor, offset: torch.Tensor, w: torch.Tensor
                      ) -> torch.Tensor:
@@ -677,7 +680,7 @@ class PolicyRunner:
         za = z[:, self.z_slice].clone()
         ee = self._keypoints(q)[:, self.wrist_index]
         offset = q0[:, self.joints] - self.decode_arm(z0)
-        fade = self._fade(steps)
+        fade = 1.0 - self._ramp(steps)
         frames = []
         scale = 1.0 / self.arm_length
         v_lo, v_hi = self._intention_range()
@@ -761,9 +764,7 @@ class PolicyRunner:
         """Frames over which a final-pose ``correction`` (dof,) [rad]/[m] is ramped in: at
         least ``cfg.blend_s``, enough for the minimum-jerk ramp to keep every arm joint within
         its velocity limit, at most ``steps``."""
-        vmax = torch.as_tensor(np.array(self.robot.limits.velocity)[self.joints],
-                               dtype=correction.dtype)
-        need_s = 1.875 * float((correction[self.joints].abs() / vmax).max())
+        need_s = 1.875 * float((correction[self.joints].abs() / self._v_max).max())
         frames = max(cfg.blend_s, need_s) * self.rate_hz
         return min(steps, max(1, math.ceil(frames - 1e-9)))
 
@@ -822,8 +823,7 @@ class PolicyRunner:
                 # on top of the policy's own motion: linear in the joints, so its speed is
                 # bounded as _blend_frames computed.
                 m = self._blend_frames(qr[0] - q[0], steps, cfg)
-                tau = torch.arange(1, m + 1, dtype=torch.float32) / m
-                ramp = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5            # minimum jerk
+                ramp = self._ramp(m)
                 with torch.no_grad():
                     qb = torch.stack([f[0][0] for f in frames[-m:]])
                     qb[:, self.joints] = torch.clamp(

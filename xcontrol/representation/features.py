@@ -219,7 +219,7 @@ def standing_features() -> torch.Tensor:
     """(BODY_DIM,) float64 features of a neutral standing human: arms hanging, legs straight.
 
     The value for segments a source lacks: a motion without legs, or a robot source without
-    the target's segments (see :meth:`xcontrol.model.latent.LatentSpaceModel.neutral_latent`).
+    the target's segments (see :func:`xcontrol.retarget.latent.neutral_latent`).
     """
     pos = {"pelvis": (0, 0, 1.0), "neck": (0, 0, 1.5), "l_shoulder": (0, 0.18, 1.45),
            "l_elbow": (0, 0.2, 1.17), "l_wrist": (0.02, 0.2, 0.92), "r_shoulder": (0, -0.18, 1.45),
@@ -228,4 +228,3 @@ def standing_features() -> torch.Tensor:
            "r_knee": (0, -0.1, 0.52), "r_ankle": (0, -0.1, 0.1)}
     kp = torch.tensor([[pos[k] for k in KEYPOINTS]], dtype=torch.float64)
     return flat_features(body_features(kp))[0]
-

@@ -103,10 +103,11 @@ class LatentRetargeter:
     def __init__(self, model: LatentSpaceModel, robots: dict[str, RobotModel] | None = None
                  ) -> None:
         self.model = model.eval()
+        #: (latent_dim,) latent of a standing human: what a robot source's absent segments
+        #: take (:meth:`~xcontrol.model.latent.LatentSpaceModel.fill_absent`). Computing it
+        #: checks that the model reads this xcontrol's human features.
+        self.neutral = neutral_latent(model)
         self.robots = robots or {n: load_robot(n) for n in model.robot_names}
-        if model.human_dim != BODY_DIM:
-            raise CheckpointError(f"latent model expects {model.human_dim} human features, "
-                                  f"this xcontrol computes {BODY_DIM}: a foreign checkpoint")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None,
@@ -129,17 +130,11 @@ class LatentRetargeter:
         return {k: v.double().numpy() for k, v in out.items()}
 
     @torch.inference_mode()
-    def neutral(self) -> torch.Tensor:
-        """(latent_dim,) latent of a standing human: what a robot source's absent segments
-        take (:meth:`~xcontrol.model.latent.LatentSpaceModel.fill_absent`)."""
-        return neutral_latent(self.model)
-
-    @torch.inference_mode()
     def robot_to(self, source: str, q: np.ndarray, targets: list[str]) -> dict[str, np.ndarray]:
         """Joints of each target for (B, dof_source) joints of robot ``source`` (the segments
         the source lacks take a standing human's latent)."""
         z = self.model.encode_robot(source, torch.as_tensor(q, dtype=torch.float32))
-        z = self.model.fill_absent(source, z, self.neutral())
+        z = self.model.fill_absent(source, z, self.neutral)
         out = self.model.retarget_all(z, targets)
         return {k: v.double().numpy() for k, v in out.items()}
 

@@ -173,7 +173,6 @@ class RobotModel:
             qidx.append(self.joint_names.index(j.name))
             revolute.append(j.type in ("revolute", "continuous"))
         n = len(A)
-        self._fk_n = n
         # Node n is a constant identity: the origin link, for links anchored there.
         self._fk_A = np.concatenate([np.array(A).reshape(n, 4, 4), np.eye(4)[None]])
         self._fk_B = np.array(B).reshape(n, 4, 4)
@@ -181,7 +180,6 @@ class RobotModel:
         self._fk_qidx = np.array(qidx, dtype=np.int64)
         self._fk_rev = np.array(revolute, dtype=bool)
         self._fk_steps = [(i, p) for i, p in enumerate(parent) if p >= 0]
-        self._fk_parent = parent
 
         def at(link: str) -> tuple[int, np.ndarray]:
             node, P = anchor[link]

@@ -102,10 +102,7 @@ class TrainConfig:
             raise ConfigError("robots: at least one robot is needed")
         if len(set(self.robots)) != len(self.robots):
             raise ConfigError(f"robots: duplicates in {list(self.robots)}")
-        if self.steps < 1 or self.lr <= 0:
-            raise ConfigError("steps must be >= 1 and lr > 0")
-        if self.lr_final is not None and not 0 < self.lr_final <= self.lr:
-            raise ConfigError(f"lr_final must be in (0, lr = {self.lr}], got {self.lr_final}")
+        _check_schedule(self.steps, self.lr, self.lr_final)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -121,6 +118,16 @@ class AdaptConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     human_data: HumanDataConfig = field(default_factory=HumanDataConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        _check_schedule(self.steps, self.lr, self.lr_final)
+
+
+def _check_schedule(steps: int, lr: float, lr_final: float | None) -> None:
+    if steps < 1 or lr <= 0:
+        raise ConfigError("steps must be >= 1 and lr > 0")
+    if lr_final is not None and not 0 < lr_final <= lr:
+        raise ConfigError(f"lr_final must be in (0, lr = {lr}], got {lr_final}")
 
 
 def load_train_config(path: str | Path) -> TrainConfig:

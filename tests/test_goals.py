@@ -129,6 +129,18 @@ def test_invalid_goals_stop_the_run_before_anything_moves(tiny):
         run_sequence(left, kinova)
 
 
+def test_gripper_steps_close_and_open_the_named_arm(tiny):
+    runners = runners_for("tiago_dual", checkpoint=tiny.latent, policy=tiny.policy)
+    seq = parse_goal_sequence({"steps": [{"gripper": "close", "arm": "left", "hold": 0.1},
+                                         {"gripper": "open", "arm": "left"}]})
+    res = run_sequence(seq, runners)
+    grip = res.trajectory.extra["gripper"]
+    (a, b), (c, d) = [r.frames for r in res.steps]
+    np.testing.assert_array_equal(grip[a:b, 0], 1.0)             # left closed during step 0
+    np.testing.assert_array_equal(grip[c:d, 0], 0.0)             # and opened by step 1
+    np.testing.assert_array_equal(grip[:, 1], 0.0)               # the right hand never moved
+
+
 def test_run_sequence_writes_gripper_and_step_arrays(tiny, tmp_path):
     runners = runners_for("tiago_dual", checkpoint=tiny.latent, policy=tiny.policy)
     home = runners["RA"].robot.home

@@ -113,7 +113,7 @@ def test_sequence_gate_accepts_restarts_and_refuses_replays():
     assert gate.map("b", 5, 0) == 4           # another sender has its own sequence
 
 
-def test_driver_node_follows_targets_publishes_and_holds(tiny):
+def test_driver_node_follows_targets_publishes_and_holds():
     drv = mock_driver()
     goal = KINOVA.home + np.array([0.05, -0.04, 0.03, 0.02, -0.05, 0.04, 0.06])
     with loopback_sessions(2) as (a, b):
@@ -154,7 +154,7 @@ def test_driver_node_follows_targets_publishes_and_holds(tiny):
     assert counters["pub/robot/kinova_gen3/state"] == len(states.snapshot())
 
 
-def test_driver_node_estop_latches_until_both_keys_release(tiny):
+def test_driver_node_estop_latches_until_both_keys_release():
     drv = mock_driver()
     with loopback_sessions(2) as (a, b):
         status = Recorder(b, KEYS.status("kinova_gen3"), msgs.RobotStatus)
@@ -187,7 +187,7 @@ def test_driver_node_estop_latches_until_both_keys_release(tiny):
     np.testing.assert_allclose(drv.true_position, KINOVA.home, atol=1e-9)
 
 
-def test_driver_node_applies_gripper_commands_and_rejects_foreign_joint_orders(tiny):
+def test_driver_node_applies_gripper_commands_and_rejects_foreign_joint_orders():
     drv = mock_driver()
     with loopback_sessions(2) as (a, b):
         status = Recorder(b, KEYS.status("kinova_gen3"), msgs.RobotStatus)

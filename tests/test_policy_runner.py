@@ -271,6 +271,7 @@ def test_a_carried_latent_continues_without_a_jump(models):
     again = runner.run(first.q[-1], goal, 0.2, validate=False, latent=first.latent)
     fresh = runner.run(first.q[-1], goal, 0.2, validate=False)
     assert again.start_jump_rad <= fresh.start_jump_rad + 1e-9
+    assert not np.array_equal(again.q, fresh.q)    # the carried latent is really used
     with pytest.raises(GoalError, match="latent state must be 80 finite values"):
         runner.run(home, goal, 0.5, validate=False, latent=np.zeros(3))
 

@@ -111,13 +111,14 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
     ref = _subset(ref, scored)
     return RetargetRow(
         motion=motion.source, source=source, target=target, method=method, frames=frames,
-        fps=motion.fps, segments=scored, rs=metrics.rs(ref, out), limb_deg=metrics.limb_angle_deg(ref, out),
-        nds=metrics.nds(ref, out), nvs=metrics.nvs(ref, out, motion.fps),
+        fps=motion.fps, segments=scored, rs=metrics.rs(ref, out),
+        limb_deg=metrics.limb_angle_deg(ref, out), nds=metrics.nds(ref, out), nvs=metrics.nvs(ref, out, motion.fps),
         ms_per_frame=1e3 * elapsed / frames)
 
 
 def aggregate(rows: list[RetargetRow]) -> list[dict]:
-    """Frame-weighted mean of the rows of each (source, target, method) over the motions."""
+    """Frame-weighted mean of the rows of each (source, target, method, segments) over the
+    motions."""
     groups: dict[tuple[str, str, str, tuple[str, ...]], list[RetargetRow]] = {}
     for r in rows:
         groups.setdefault((r.source, r.target, r.method, r.segments), []).append(r)
@@ -127,7 +128,8 @@ def aggregate(rows: list[RetargetRow]) -> list[dict]:
         avg = {k: float(np.average([getattr(r, k) for r in rs], weights=w))
                for k in ("rs", "limb_deg", "nds", "nvs", "ms_per_frame")}
         out.append({"source": source, "target": target, "method": method,
-                    "segments": list(segments), "motions": [r.motion for r in rs], "frames": int(w.sum()),
+                    "segments": list(segments), "motions": [r.motion for r in rs],
+                    "frames": int(w.sum()),
                     **{k: round(v, 5) for k, v in avg.items()}})
     return out
 

@@ -448,8 +448,10 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
             counts[key] = counts.get(key, 0) + 1
 
     def status_message(state: Any = None, detail: str | None = None) -> Any:
-        rejected = {k: v for k, v in host.rejected.items() if v}
-        for k, v in node_rejected.items():
+        # Also called from the e-stop callback (a zenoh thread) while the loop adds keys: work
+        # on copies (dict() of a dict is one step under the GIL).
+        rejected = {k: v for k, v in dict(host.rejected).items() if v}
+        for k, v in dict(node_rejected).items():
             rejected[k] = rejected.get(k, 0) + v
         hs = host.status
         if state is None:
@@ -458,7 +460,7 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
             detail = host.fault_reason or host.estop_reason
         return msgs.RobotStatus(robot=robot, state=state, rejected=rejected,
                                 holds=host.events["holds"],
-                                limit_hits=sum(host.latch.started.values()),
+                                limit_hits=sum(dict(host.latch.started).values()),
                                 overruns=host.timer.overruns + host.rate.overruns,
                                 detail=detail[:msgs.MAX_TEXT_BYTES])
 

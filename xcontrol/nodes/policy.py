@@ -298,6 +298,7 @@ def run(cfg: PolicyNodeConfig, session: zenoh.Session, stop: threading.Event, *,
     pubs: list[Any] = []
     subs: list[Any] = []
     token = None
+    publish_stats: Any = None
     try:
         target_pub = publisher_for(session, keys, robot, "target", sender=name)
         gripper_pub = publisher_for(session, keys, robot, "gripper", sender=name)
@@ -323,13 +324,15 @@ def run(cfg: PolicyNodeConfig, session: zenoh.Session, stop: threading.Event, *,
                                          counters=sorted(items.items())[:msgs.MAX_COUNTERS]))
             count(keys.node_stats(name))
 
-        def tick(preemptible: bool) -> None:
-            """Pace one control period; raise _Stopped on stop or a newer goal."""
-            limiter.sleep()
-            now = clock.now()
+        def stats_if_due(now: float) -> None:
             if now >= stats_at[0]:
                 publish_stats()
                 stats_at[0] = now + cfg.stats_period_s
+
+        def tick(preemptible: bool) -> None:
+            """Pace one control period; raise _Stopped on stop or a newer goal."""
+            limiter.sleep()
+            stats_if_due(clock.now())
             if stop.is_set() or (preemptible and goal_arrived.is_set()):
                 raise _Stopped("preempted" if not stop.is_set() else "stopped")
 
@@ -483,10 +486,7 @@ def run(cfg: PolicyNodeConfig, session: zenoh.Session, stop: threading.Event, *,
             run_sequence()
         while not stop.is_set():
             if not goal_arrived.wait(_POLL_S):
-                now = clock.now()
-                if now >= stats_at[0]:
-                    publish_stats()
-                    stats_at[0] = now + cfg.stats_period_s
+                stats_if_due(clock.now())
                 continue
             with goal_lock:
                 goal = pending.pop() if pending else None
@@ -504,13 +504,8 @@ def run(cfg: PolicyNodeConfig, session: zenoh.Session, stop: threading.Event, *,
             report(outcome)
     finally:
         try:
-            if len(pubs) == 4:
-                reached = sum(1 for o in summary.outcomes if o.reached)
-                pubs[3].put(msgs.NodeStats(
-                    rate_hz=rate_hz, ticks=summary.targets, decode_errors=decode.total,
-                    counters=sorted({**counts, "goals_reached": reached,
-                                     "goals_failed": len(summary.outcomes) - reached}.items())
-                    [:msgs.MAX_COUNTERS]))
+            if publish_stats is not None:
+                publish_stats()                  # the final figures, uptime and overruns too
         except Exception:  # the run's own error (if any) matters more than the last stats
             logger.exception("policy %s: cannot publish the final NodeStats", name)
         if token is not None:

@@ -438,6 +438,9 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
         token = qos.declare_liveliness(session, keys, name)
         ns = len(keys.namespace) + 1
         rel_in = in_key[ns:]
+        # Counter names of what this node publishes, built once (not per frame).
+        pub_target = {t: f"pub/{keys.target(t)[ns:]}" for t in cfg.targets}
+        pub_latent = f"pub/{keys.latent(cfg.source)[ns:]}" if latent_pub is not None else ""
         logger.info("retarget %s: %s -> %s (checkpoint %s)", name, in_key,
                     ", ".join(cfg.targets), plan.checkpoint)
         t0 = clock.now()
@@ -470,16 +473,14 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
                         targets[t].put(msgs.JointTarget(robot=t, positions=q,
                                                         names_hash=plan.hashes[t]))
                         summary.published[t] += 1
-                        key = f"pub/{keys.target(t)[ns:]}"
-                        counts[key] = counts.get(key, 0) + 1
+                        counts[pub_target[t]] = counts.get(pub_target[t], 0) + 1
                     if latent_pub is not None and result.latent is not None:
                         latent_pub.put(msgs.LatentPose(
                             source=cfg.source,
                             latent=result.latent.numpy().reshape(msgs.LATENT_SHAPE),
                             mask=result.mask))
                         summary.latents += 1
-                        key = f"pub/{keys.latent(cfg.source)[ns:]}"
-                        counts[key] = counts.get(key, 0) + 1
+                        counts[pub_latent] = counts.get(pub_latent, 0) + 1
                 timer.end()
             if now >= next_stats:
                 last_stats = _publish_stats(stats_pub, summary, counts, timer, decode, now, t0,

@@ -100,17 +100,6 @@ def _file_kind(path: Path) -> str:
 
 
 @torch.no_grad()
-def standing_latent(latent: LatentSpaceModel) -> np.ndarray:
-    """(latent_dim,) latent of a neutral standing human (fills missing subspaces)."""
-    from xcontrol.retarget.latent import human_motion_features
-
-    # A hips-only pose: human_motion_features fills every segment with its standing pose.
-    hips = np.array([[[0.0, 0.0, 1.0], [0.0, 0.1, 0.95], [0.0, -0.1, 0.95]]])
-    flat, _ = human_motion_features(hips, ("pelvis", "l_hip", "r_hip"), (), "standing pose")
-    return latent.encode_human(flat)[0].double().numpy()
-
-
-@torch.no_grad()
 def load_edit_source(path: str | Path, latent: LatentSpaceModel,
                      need: Sequence[str] = ()) -> EditSource:
     """Read and encode one source.
@@ -129,7 +118,6 @@ def load_edit_source(path: str | Path, latent: LatentSpaceModel,
     """
     path = Path(path)
     need = tuple(need)
-    standing = standing_latent(latent)
     if _file_kind(path) == "trajectory":
         traj = JointTrajectory.load(path)
         if traj.robot not in latent.robot_names:
@@ -144,11 +132,11 @@ def load_edit_source(path: str | Path, latent: LatentSpaceModel,
             raise MotionFormatError(f"{path}: robot {traj.robot} has no segment(s) "
                                     f"{', '.join(lacking)}; it has "
                                     f"{', '.join(robot.segment_names)}")
+        from xcontrol.retarget.latent import neutral_latent
+
+        # The segments the robot lacks take a standing human's latent.
         z = latent.encode_robot(traj.robot, torch.as_tensor(traj.q, dtype=torch.float32))
-        z = z.double().numpy()
-        for s in latent.segments:
-            if s not in robot.segment_names:
-                z[:, latent.segment_slice(s)] = standing[latent.segment_slice(s)]
+        z = latent.fill_absent(traj.robot, z, neutral_latent(latent)).double().numpy()
         t = traj.t - traj.t[0]
         fps = (traj.frames - 1) / t[-1] if traj.frames > 1 else _SINGLE_FRAME_FPS
         return EditSource(str(path), traj.robot, _readonly(t), _readonly(z),

@@ -562,7 +562,7 @@ class Supervisor:
                 out.rejected[f"{name}:decode"] = st.decode_errors
             if proc.spec.kind == "driver":
                 out.estops += counters.get("estops", 0)
-        for robot, status in self._robots.items():
+        for robot, status in list(self._robots.items()):  # a zenoh thread adds robots
             out.holds += status.holds
             out.limit_hits += status.limit_hits
             for reason, n in status.rejected:

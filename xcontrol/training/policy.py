@@ -62,6 +62,7 @@ from xcontrol.representation.features import BODY_DIM
 from xcontrol.representation.skeleton import ARM_SEGMENTS, KEYPOINTS
 from xcontrol.schema import build, load_yaml, to_dict
 from xcontrol.training.data import featurize
+from xcontrol.training.latent import code_revision
 from xcontrol.training.progress import Progress
 
 log = logging.getLogger(__name__)
@@ -526,7 +527,7 @@ def train_policy(cfg: PolicyTrainConfig, checkpoint: str | Path, out: str | Path
         "config": to_dict(cfg),
         "data_sources": [str(s) for s in data.sources],
         "frames": data.frames,
-        "code_revision": _code_revision(),
+        "code_revision": code_revision(),
         "steps": cfg.steps,
         "wall_s": round(time.monotonic() - t_start, 1),
         "data_wall_s": round(data_s, 1),
@@ -535,9 +536,3 @@ def train_policy(cfg: PolicyTrainConfig, checkpoint: str | Path, out: str | Path
     }
     save_checkpoint(out, policy, kind="policy", metadata=meta, overwrite=force)
     return meta
-
-
-def _code_revision() -> str:
-    from xcontrol.training.latent import code_revision
-
-    return code_revision()

@@ -61,3 +61,22 @@ def test_cli_help_lists_every_subcommand_with_one_line():
         assert cmd in helps, f"xcontrol {cmd} is missing"
     for cmd, text in helps.items():
         assert text and "\n" not in text, f"xcontrol {cmd} needs a one-line help"
+
+
+def test_every_subcommand_help_renders():
+    """``xcontrol CMD --help`` (and each nested subcommand's) prints instead of crashing."""
+    import argparse
+    import contextlib
+    import io
+
+    def parsers(p: argparse.ArgumentParser):
+        yield p
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for child in action.choices.values():
+                    yield from parsers(child)
+
+    for p in parsers(build_parser()):
+        with contextlib.redirect_stdout(io.StringIO()) as out:
+            p.print_help()
+        assert p.prog in out.getvalue()

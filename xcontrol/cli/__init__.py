@@ -20,6 +20,14 @@ from xcontrol import __version__
 from xcontrol.errors import XControlError
 
 
+def positive_seconds(text: str) -> float:
+    """argparse ``type`` for a duration: a number > 0 [s]."""
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0 [s], got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every ``cmd_*`` module registered, in alphabetical order."""
     parser = argparse.ArgumentParser(

@@ -21,31 +21,27 @@ import time
 from pathlib import Path
 from typing import Any
 
+from xcontrol.cli import positive_seconds
+
 #: Time the session gets to deliver a reliable put before it closes [s].
 _FLUSH_S = 0.1
-
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
-    return value
 
 
 def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="deployment YAML whose bus to join (default: tcp/127.0.0.1:7450)")
-    p.add_argument("--timeout", type=_positive, default=3.0,
+    p.add_argument("--timeout", type=positive_seconds, default=3.0,
                    help="seconds to wait for a subscriber to match (default 3)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     g = sub.add_parser("goal", help="send an end-effector goal to a robot's policy node")
     g.add_argument("robot", help="robot name")
-    g.add_argument("xyz", nargs=3, type=float, metavar=("X", "Y", "Z"), help="goal [m]")
+    g.add_argument("xyz", nargs=3, type=float, metavar="XYZ",
+                   help="goal x y z [m]")
     g.add_argument("--frame", default="base",
                    help="frame of the goal: base, body or an aligned frame (default base)")
-    g.add_argument("--horizon", type=_positive, default=2.0, help="time to reach it [s]")
+    g.add_argument("--horizon", type=positive_seconds, default=2.0, help="time to reach it [s]")
     g.add_argument("--arm", choices=("right", "left"), default="right", help="arm (default right)")
     g.add_argument("--wait", action="store_true", help="wait for the goal's result and print it")
     _bus_args(g)

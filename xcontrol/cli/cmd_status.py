@@ -17,19 +17,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 [s], got {value}")
-    return value
+from xcontrol.cli import positive_seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("status", help="show the live nodes, their rates and every robot's state")
     p.add_argument("--config", type=Path, default=None,
                    help="deployment YAML whose bus to join (default: tcp/127.0.0.1:7450)")
-    p.add_argument("--listen", type=_positive, default=1.5,
+    p.add_argument("--listen", type=positive_seconds, default=1.5,
                    help="seconds to listen before printing (default 1.5)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)

@@ -15,12 +15,7 @@ import logging
 import sys
 from pathlib import Path
 
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0 [s], got {value}")
-    return value
+from xcontrol.cli import positive_seconds
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -36,7 +31,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("up", help="start a deployment: every node in its own process")
     _common(p)
-    p.add_argument("--duration", type=_positive, default=None,
+    p.add_argument("--duration", type=positive_seconds, default=None,
                    help="stop cleanly after S seconds (from when every node is up)")
     p.set_defaults(func=run_up)
     c = sub.add_parser("check", help="validate a deployment config and its wiring")

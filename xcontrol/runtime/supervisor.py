@@ -588,8 +588,6 @@ def _sigint_ignored() -> Iterator[None]:
 
 
 def up(cfg: RuntimeConfig, mock: bool = False, duration: float | None = None, *,
-       checkpoint: str | os.PathLike[str] | None = None,
-       policy: str | os.PathLike[str] | None = None,
        log_level: int = logging.INFO) -> RunSummary:
     """Run a deployment until ``duration`` passes, SIGINT/SIGTERM, or every node has ended.
 
@@ -598,24 +596,18 @@ def up(cfg: RuntimeConfig, mock: bool = False, duration: float | None = None, *,
         mock: Swap every driver for the mock.
         duration: Stop cleanly this long after every node is alive [s]; ``None``: run until
             a signal.
-        checkpoint: Latent checkpoint for every retarget and policy node (validated again).
-        policy: Policy checkpoint for every policy node (validated again).
         log_level: Logging level of the node processes.
 
     Returns:
         The run's summary; ``exit_code`` is 1 when a node failed.
 
     Raises:
-        ConfigError: ``duration`` is not positive, or the overridden checkpoints do not fit.
+        ConfigError: ``duration`` is not positive (checkpoint overrides are applied and
+            checked by :func:`~xcontrol.runtime.config.load_config`).
         BusError: The supervisor's session cannot open.
     """
-    from xcontrol.runtime.config import check_config
-
     if duration is not None and not duration > 0:
         raise ConfigError(f"--duration must be > 0 [s], got {duration}")
-    if checkpoint is not None or policy is not None:
-        cfg = cfg.with_checkpoints(checkpoint, policy)
-        check_config(cfg, mock=mock)
     sup = Supervisor(cfg, mock=mock, log_level=log_level)
     handlers: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():
@@ -634,5 +626,5 @@ def up(cfg: RuntimeConfig, mock: bool = False, duration: float | None = None, *,
         finally:
             for sig, old in handlers.items():
                 signal.signal(sig, old)
-    logger.info("run summary:\n%s", summary.format())
+    logger.debug("run summary:\n%s", summary.format())  # the CLI prints it
     return summary

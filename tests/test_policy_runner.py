@@ -83,6 +83,48 @@ def test_the_joint_stage_only_lowers_the_latent_stages_error(models):
         RefineConfig(joint_iterations=-1)
 
 
+def test_a_coordinate_held_at_its_bound_does_not_stall_the_others(models):
+    """Active set: x0 sits at its upper bound and the error pulls it outward; x1 must take the
+    whole step (a clamped joint step would leave half the error after one iteration)."""
+    runner = _runner(models)
+    L = runner.arm_length
+
+    def forward(x):
+        ee = torch.zeros(x.shape[0], 3, dtype=x.dtype)
+        ee[:, 0] = (x[:, 0] + x[:, 1]) * L
+        return x, ee
+
+    x0 = torch.tensor([[1.0, 0.0]])
+    goal = torch.tensor([[3.0 * L, 0.0, 0.0]])
+    x, _, err = runner._gauss_newton(x0, forward, goal, torch.tensor([-5.0, -5.0]),
+                                     torch.tensor([1.0, 5.0]), iterations=1, damping=0.1)
+    assert x[0, 0].item() == 1.0                               # held at the bound
+    assert err.item() < 0.02 * 2.0 * L                         # clamped step: ~0.5 L left
+    assert x[0, 1].item() == pytest.approx(2.0, abs=0.05)
+
+
+def test_restarts_solve_the_trials_over_tolerance_and_leave_the_others(models):
+    """_restart re-runs the joint stage only where the error is over the tolerance, never
+    returns a worse pose, and prefers the solution nearest to the pose it was given."""
+    runner = _runner(models)
+    q0, goals = _trials(runner, 32, seed=6)
+    plain = runner.run_batch(q0, goals, 1.0)                    # policy only: far off
+    q = torch.as_tensor(plain.q_final, dtype=torch.float32)
+    err = torch.as_tensor(plain.error_m, dtype=torch.float32)
+    assert (err > runner.tolerance_m).all()
+    err[:8] = 0.0                                               # marked solved: left alone
+    out_q, out_err = runner._restart(q, err, goals, RefineConfig(restarts=4))
+    torch.testing.assert_close(out_q[:8], q[:8], rtol=0, atol=0)
+    assert torch.all(out_err <= err + 1e-7)
+    assert (out_err[8:] <= runner.tolerance_m).float().mean() > 0.9
+    fk = runner.robot.keypoints(out_q)[:, runner.wrist_index]
+    torch.testing.assert_close((fk - goals).norm(dim=1)[8:], out_err[8:], atol=1e-5, rtol=0)
+    lo, hi = runner.robot.limits.lower, runner.robot.limits.upper
+    assert np.all(out_q.numpy() >= lo - 1e-6) and np.all(out_q.numpy() <= hi + 1e-6)
+    with pytest.raises(XControlError, match="restarts must be an integer >= 0"):
+        RefineConfig(restarts=-1)
+
+
 def test_the_refinement_ramp_keeps_the_correction_within_velocity_limits(models):
     runner = _runner(models)
     q0, goals = _trials(runner, 6, seed=5)

@@ -64,7 +64,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -274,12 +274,18 @@ class RefineConfig:
             move a joint beyond its velocity limit (peak ramp speed 15/8 x correction / time;
             at most the whole horizon).
         joint_iterations: Joint-space steps after the latent ones (>= 0).
+        restarts: Where the joint stage ends outside the runner's tolerance (a local minimum,
+            mostly a joint held at its limit), it is run again from this many seeds around
+            the final pose, spread from 1/8 up to the whole joint range, and the solution
+            within tolerance nearest to the final pose is kept (0: none; needs
+            ``joint_iterations``). Seeded, so results are reproducible.
     """
 
     iterations: int = 30
     damping: float = 0.1
     blend_s: float = 0.3
     joint_iterations: int = 15
+    restarts: int = 8
 
     def __post_init__(self) -> None:
         if isinstance(self.iterations, bool) or not isinstance(self.iterations, int) \
@@ -294,6 +300,10 @@ class RefineConfig:
                 or self.joint_iterations < 0:
             raise XControlError(f"refine joint_iterations must be an integer >= 0, got "
                                 f"{self.joint_iterations!r}")
+        if isinstance(self.restarts, bool) or not isinstance(self.restarts, int) \
+                or self.restarts < 0:
+            raise XControlError(f"refine restarts must be an integer >= 0, got "
+                                f"{self.restarts!r}")
 
 
 @dataclass(frozen=True)
@@ -717,6 +727,13 @@ class PolicyRunner:
                     for c in range(3)]
             J = torch.stack(rows, dim=1) * scale                         # (B, 3, n)
             e = ((goal - ee) * scale).detach()                           # (B, 3)
+            # Active set: a coordinate at a bound whose descent direction points outward
+            # is frozen, so the free ones take the whole step (a clamped step through a
+            # saturated joint stalls instead; g1 trials stuck with an elbow at its limit).
+            descent = (J.transpose(1, 2) @ e[..., None])[..., 0]          # (B, n)
+            frozen = ((best_x <= lower + 1e-6) & (descent < 0)) \
+                | ((best_x >= upper - 1e-6) & (descent > 0))
+            J = J * (~frozen)[:, None, :]
             A = J @ J.transpose(1, 2) + (lam ** 2)[:, None, None] * eye
             step = (J.transpose(1, 2) @ torch.linalg.solve(A, e[..., None]))[..., 0]
             cand = torch.clamp(best_x + step, min=lower, max=upper)
@@ -741,7 +758,42 @@ class PolicyRunner:
 
         _, best_q, err = self._gauss_newton(q[:, self.joints], forward, goal, self._q_lo,
                                             self._q_hi, cfg.joint_iterations, cfg.damping)
+        if cfg.restarts:
+            best_q, err = self._restart(best_q, err, goal, cfg)
         return best_q, err
+
+    def _restart(self, q: torch.Tensor, err: torch.Tensor, goal: torch.Tensor,
+                 cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor]:
+        """Re-run the joint stage for the trials of (B, dof) ``q`` whose ``err`` (B,) [m] is
+        over the tolerance, from ``cfg.restarts`` seeds around ``q`` each (uniform noise of
+        half-width k/restarts x range for k = 1..restarts, within the limits), all in one batch.
+        Per trial it keeps the solution within tolerance nearest to ``q`` (max joint change),
+        else the lowest error. Returns the (q, error [m]) of all trials."""
+        bad = torch.nonzero(err > self.tolerance_m)[:, 0]
+        if not len(bad):
+            return q, err
+        k, n = cfg.restarts, len(bad)
+        gen = torch.Generator().manual_seed(0)
+        span = self._q_hi - self._q_lo
+        width = torch.arange(1, k + 1, dtype=q.dtype).repeat_interleave(n) / k     # (k n,)
+        qb = q[bad].repeat(k, 1)                                                  # (k n, dof)
+        noise = (torch.rand(k * n, len(span), generator=gen, dtype=q.dtype) * 2 - 1) * span
+        seeds = qb.clone()
+        seeds[:, self.joints] = torch.clamp(qb[:, self.joints] + width[:, None] * noise,
+                                            min=self._q_lo, max=self._q_hi)
+        cand, cerr = self._polish(seeds, goal[bad].repeat(k, 1),
+                                  replace(cfg, restarts=0))
+        cand, cerr = cand.view(k, n, -1), cerr.view(k, n)
+        move = (cand[..., self.joints] - q[bad][None, :, self.joints]).abs().amax(-1)
+        # Within tolerance: rank by the joint change; otherwise by the error (after all ok).
+        score = torch.where(cerr <= self.tolerance_m, move, 1e6 + cerr)
+        pick = score.argmin(0)
+        best, best_err = cand[pick, torch.arange(n)], cerr[pick, torch.arange(n)]
+        better = best_err < err[bad]
+        out_q, out_err = q.clone(), err.clone()
+        out_q[bad] = torch.where(better[:, None], best, q[bad])
+        out_err[bad] = torch.where(better, best_err, err[bad])
+        return out_q, out_err
 
     def _refine(self, q: torch.Tensor, z: torch.Tensor, goal: torch.Tensor,
                 cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

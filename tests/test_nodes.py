@@ -262,6 +262,61 @@ def test_retarget_node_publishes_one_target_per_valid_pose(tiny):
     assert latents.snapshot()[0].segments == ("LA", "RA", "TK", "LL", "RL")
 
 
+def test_robots_named_apart_from_their_profile_retarget_like_the_profile(tiny):
+    """Two deployment robots on one profile (robots.<name>.profile): each gets the profile's
+    joints under its own name, equal to what the profile's own name gets."""
+    poses = human_poses(3)
+    conf = np.ones(len(KEYPOINTS))
+    plain = RetargetPlan(RetargetConfig(targets=("kinova_gen3", "tiago_dual"), human="op",
+                                        checkpoint=tiny.latent))
+    named = RetargetPlan(RetargetConfig(
+        targets=("left_gen3", "right_gen3", "tiago_dual"), human="op", checkpoint=tiny.latent,
+        segments={"left_gen3": ("RA",)},
+        profiles={"left_gen3": "kinova_gen3", "right_gen3": "kinova_gen3"}))
+    for p in poses:
+        a = plain.human_frame(p, conf, RetargetSummary()).targets
+        b = named.human_frame(p, conf, RetargetSummary()).targets
+        assert set(b) == {"left_gen3", "right_gen3", "tiago_dual"}
+        for t in ("left_gen3", "right_gen3"):
+            np.testing.assert_array_equal(b[t], a["kinova_gen3"])
+        np.testing.assert_array_equal(b["tiago_dual"], a["tiago_dual"])
+    assert named.hashes["left_gen3"] == joint_names_hash(KINOVA.joint_names)
+
+
+def test_a_mirrored_robot_named_apart_from_its_profile_uses_its_own_frames(tiny):
+    q_src = KINOVA.home + np.array([0.3, -0.2, 0.1, -0.3, 0.2, 0.1, -0.1])
+
+    def edge(src: str) -> AlignmentConfig:
+        return AlignmentConfig(frames=(FrameEdge(from_frame=f"{src}/base",
+                                                 to_frame="tiago_dual/shoulder_RA",
+                                                 rpy=(0.0, np.pi / 2, 0.0)),))
+
+    frames = {}
+    for src, profiles in (("kinova_gen3", {}), ("arm", {"arm": "kinova_gen3"})):
+        for label, alignment in (("latent", AlignmentConfig()), ("aligned", edge(src))):
+            plan = RetargetPlan(RetargetConfig(targets=("tiago_dual",), robot=src,
+                                               checkpoint=tiny.latent, alignment=alignment,
+                                               profiles=profiles))
+            assert plan.paths == {"tiago_dual": "latent" if label == "latent" else "keypoints"}
+            frames[src, label] = plan.robot_frame(q_src, RetargetSummary()).targets
+    for label in ("latent", "aligned"):
+        np.testing.assert_array_equal(frames["arm", label]["tiago_dual"],
+                                      frames["kinova_gen3", label]["tiago_dual"])
+    assert not np.array_equal(frames["arm", "latent"]["tiago_dual"],
+                              frames["arm", "aligned"]["tiago_dual"])
+
+
+def test_the_policy_node_serves_a_robot_named_apart_from_its_profile(tiny):
+    runners = policy_node.build_runners(PolicyNodeConfig(
+        robot="arm", checkpoint=tiny.latent, policy=tiny.policy,
+        profiles={"arm": "kinova_gen3"}))
+    (runner,) = runners.values()
+    assert runner.robot.name == "kinova_gen3"
+    # Goals in the deployment's frames of "arm" resolve (its base is the profile's base).
+    p = runner.to_body([0.4, 0.0, 0.4], frame="arm/base")
+    np.testing.assert_allclose(p, runner.to_body([0.4, 0.0, 0.4], frame="base"))
+
+
 def test_retarget_node_mirrors_a_robot_with_and_without_alignment(tiny):
     names_hash = joint_names_hash(KINOVA.joint_names)
     q_src = KINOVA.home + np.array([0.3, -0.2, 0.1, -0.3, 0.2, 0.1, -0.1])

@@ -126,6 +126,22 @@ def test_mirroring_config_aligns_the_kinova_base_to_the_tiago_right_shoulder():
     assert node.segments == {"tiago_dual": ("RA",)}
 
 
+def test_node_configs_get_the_robots_profiles(tiny):
+    data = demo_dict()
+    data["robots"]["arm"] = data["robots"].pop("kinova_gen3")
+    data["robots"]["arm"]["profile"] = "kinova_gen3"
+    targets = data["nodes"]["retarget"]["targets"]
+    data["nodes"]["retarget"]["targets"] = ["arm" if t == "kinova_gen3" else t for t in targets]
+    data["nodes"]["retarget"]["checkpoint"] = str(tiny.latent)
+    cfg = parse(data)
+    assert cfg.nodes["retarget"].config.profiles["arm"] == "kinova_gen3"
+    check_config(cfg, mock=True)
+    data["nodes"]["retarget"]["profiles"] = {"arm": "g1"}
+    with pytest.raises(ConfigError, match=r"test\.yaml: nodes\.retarget\.profiles: set by the "
+                                          r"runtime"):
+        parse(data)
+
+
 # ------------------------------------------------------------------ bad configs
 def _set(data: dict, path: str, value) -> dict:
     out = copy.deepcopy(data)

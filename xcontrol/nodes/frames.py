@@ -165,15 +165,17 @@ class AlignmentConfig:
         return {n for e in self.frames for n in (e.from_frame, e.to_frame)}
 
 
-def robot_frame_edges(model: RobotModel) -> list[tuple[str, str, Any]]:
+def robot_frame_edges(model: RobotModel, name: str | None = None
+                      ) -> list[tuple[str, str, Any]]:
     """The intrinsic frames of one robot as ``(from, to, Transform)`` edges.
 
     ``<robot>/body -> <robot>/base`` (the profile's body rotation) and, for each arm,
-    ``<robot>/shoulder_<arm> -> <robot>/body`` (the home shoulder keypoint) [m].
+    ``<robot>/shoulder_<arm> -> <robot>/body`` (the home shoulder keypoint) [m]. ``<robot>`` is
+    ``name``, the robot's name in the deployment (default: its profile's name).
     """
     from xcontrol.control.alignment import Transform, rpy_matrix
 
-    name = model.name
+    name = model.name if name is None else name
     edges: list[tuple[str, str, Any]] = [
         (f"{name}/body", f"{name}/base", Transform(rpy_matrix(*model.profile.body_rpy),
                                                    np.zeros(3)))]
@@ -186,12 +188,14 @@ def robot_frame_edges(model: RobotModel) -> list[tuple[str, str, Any]]:
     return edges
 
 
-def frame_graph(alignment: AlignmentConfig, models: Iterable[RobotModel]) -> FrameGraph:
+def frame_graph(alignment: AlignmentConfig,
+                models: Mapping[str, RobotModel] | Iterable[RobotModel]) -> FrameGraph:
     """The frame graph of a deployment: every robot's own frames plus the alignment edges.
 
     Args:
         alignment: The config's ``alignment:`` section.
-        models: The robots of the deployment.
+        models: The robots of the deployment, ``{name in the deployment: model}`` (a robot
+            whose ``profile:`` differs from its name), or models named by their profiles.
 
     Raises:
         ConfigError: Two edges connect the same pair of frames, or a calibration file is
@@ -200,8 +204,10 @@ def frame_graph(alignment: AlignmentConfig, models: Iterable[RobotModel]) -> Fra
     from xcontrol.control.alignment import FrameGraph, Transform
 
     graph = FrameGraph()
-    for model in models:
-        for a, b, tf in robot_frame_edges(model):
+    named = (models.items() if isinstance(models, Mapping)
+             else ((m.name, m) for m in models))
+    for name, model in named:
+        for a, b, tf in robot_frame_edges(model, name):
             graph.add(a, b, tf, source=f"robot profile {model.profile.path}")
     for edge in alignment.frames:
         graph.add(edge.from_frame, edge.to_frame,

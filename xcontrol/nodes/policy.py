@@ -87,6 +87,8 @@ class PolicyNodeConfig:
         threads: Torch threads.
         stats_period_s: NodeStats period [s].
         alignment: The deployment's frames (filled in by the runtime from ``alignment:``).
+        profiles: ``{robot: profile}`` of the deployment's robots (filled in by the runtime
+            from ``robots:``); a robot not listed is its own profile.
     """
 
     robot: str
@@ -106,6 +108,7 @@ class PolicyNodeConfig:
     threads: int = 1
     stats_period_s: float = 1.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    profiles: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for key in ("robot", "node_name"):
@@ -223,13 +226,14 @@ def build_runners(cfg: PolicyNodeConfig) -> dict[str, Any]:
     from xcontrol.policy.goals import runners_for
     from xcontrol.robots.catalog import load_robot
 
-    graph = frame_graph(cfg.alignment, [load_robot(cfg.robot)])
+    profile = cfg.profiles.get(cfg.robot, cfg.robot)
+    graph = frame_graph(cfg.alignment, {cfg.robot: load_robot(profile)})
     base = f"{cfg.robot}/base"
 
     def resolve(frame: str, points: np.ndarray) -> np.ndarray:
         return graph.apply(frame, base, points)
 
-    return runners_for(cfg.robot, checkpoint=cfg.checkpoint, policy=cfg.policy, arms=cfg.arms,
+    return runners_for(profile, checkpoint=cfg.checkpoint, policy=cfg.policy, arms=cfg.arms,
                        rate_hz=cfg.rate_hz, deterministic=cfg.deterministic, seed=cfg.seed,
                        frame_resolver=resolve, tolerance_m=cfg.tolerance_m)
 

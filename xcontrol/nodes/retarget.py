@@ -80,6 +80,8 @@ class RetargetConfig:
         threads: Torch threads (1 keeps the node on one core).
         stats_period_s: NodeStats period [s].
         alignment: The deployment's frames (filled in by the runtime from ``alignment:``).
+        profiles: ``{robot: profile}`` of the deployment's robots (filled in by the runtime
+            from ``robots:``); a robot not listed is its own profile.
     """
 
     targets: tuple[str, ...]
@@ -94,6 +96,7 @@ class RetargetConfig:
     threads: int = 1
     stats_period_s: float = 1.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    profiles: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if (self.human is None) == (self.robot is None):
@@ -207,10 +210,14 @@ class RetargetPlan:
         self.cfg = cfg
         path = Path(cfg.checkpoint) if cfg.checkpoint is not None else default_checkpoint()
         need = tuple(cfg.targets) + ((cfg.robot,) if cfg.robot is not None else ())
-        model, _ = load_checkpoint(path, kind="latent", require_robots=need)
+        # Robots by their names in the deployment; the checkpoint knows them by their
+        # profiles' names (two deployment robots may share one profile).
+        self.models = {name: load_robot(cfg.profiles.get(name, name)) for name in need}
+        self.embedded = {name: m.name for name, m in self.models.items()}
+        model, _ = load_checkpoint(path, kind="latent",
+                                   require_robots=tuple(dict.fromkeys(self.embedded.values())))
         self.checkpoint = path
         self.targets = cfg.targets
-        self.models = {name: load_robot(name) for name in need}
         self.hashes = {t: joint_names_hash(self.models[t].joint_names) for t in self.targets}
         self.homes = {t: np.array(self.models[t].home, dtype=np.float64) for t in self.targets}
         self.commanded: dict[str, np.ndarray] = {}
@@ -236,7 +243,7 @@ class RetargetPlan:
         if cfg.robot is None:
             human_targets = list(self.targets)
         else:
-            graph = frame_graph(cfg.alignment, self.models.values())
+            graph = frame_graph(cfg.alignment, self.models)
             for t in self.targets:
                 try:
                     tf = graph.transform(f"{cfg.robot}/body", f"{t}/body")
@@ -248,8 +255,15 @@ class RetargetPlan:
         self.paths = {t: ("latent" if t in robot_targets else
                           "keypoints" if cfg.robot is not None else "human")
                       for t in self.targets}
-        self.human_rt = model.export_inference(human_targets, "human") if human_targets else None
-        self.robot_rt = (model.export_inference(robot_targets, cfg.robot,
+        self.human_targets, self.robot_targets = tuple(human_targets), tuple(robot_targets)
+
+        def embedded(names: list[str]) -> list[str]:
+            return list(dict.fromkeys(self.embedded[n] for n in names))
+
+        self.human_rt = (model.export_inference(embedded(human_targets), "human")
+                         if human_targets else None)
+        self.robot_rt = (model.export_inference(embedded(robot_targets),
+                                                self.embedded[cfg.robot],
                                                 fill=neutral_latent(model))
                          if robot_targets else None)
         for t in self.targets:
@@ -301,7 +315,7 @@ class RetargetPlan:
         with torch.inference_mode():
             z = self.human_rt.encode(flat)
             q = self.human_rt.decode(z)
-        packed = self._pack(self.human_rt, q, [0], summary)
+        packed = self._pack(self.human_rt, q, dict.fromkeys(self.human_targets, 0), summary)
         if packed is None:
             return None
         return RetargetFrame(packed, z[0], np.array([s in feats for s in SEGMENTS]))
@@ -329,7 +343,8 @@ class RetargetPlan:
                 x = torch.tensor(positions, dtype=torch.float32)[None]
                 z = self.robot_rt.encode(x)
                 latent = z[0]
-                got = self._pack(self.robot_rt, self.robot_rt.decode(z), [0], summary)
+                got = self._pack(self.robot_rt, self.robot_rt.decode(z),
+                                 dict.fromkeys(self.robot_targets, 0), summary)
                 if got is None:
                     return None
                 out.update(got)
@@ -337,7 +352,7 @@ class RetargetPlan:
                 src = self.models[str(self.cfg.robot)]
                 kp = src.keypoints_single(positions)
                 rows = []
-                for t in self.human_rt.targets:
+                for t in self.human_targets:
                     rotated = kp @ self.rotations[t].T
                     feats = body_features(torch.as_tensor(rotated[None]), self.src_segments,
                                           src.keypoint_names)
@@ -349,26 +364,25 @@ class RetargetPlan:
                 if latent is None:
                     latent = zk[0]
                 got = self._pack(self.human_rt, self.human_rt.decode(zk),
-                                 range(len(self.human_rt.targets)), summary)
+                                 {t: i for i, t in enumerate(self.human_targets)}, summary)
                 if got is None:
                     return None
                 out.update(got)
         return RetargetFrame(out, latent, self.mask)
 
-    def _pack(self, rt: Any, q: Any, rows: Any, summary: RetargetSummary
+    def _pack(self, rt: Any, q: Any, rows: dict[str, int], summary: RetargetSummary
               ) -> dict[str, np.ndarray] | None:
-        """Per target of ``rt``: its row of ``q``, commanded joints only, home elsewhere."""
+        """Per target ``t`` of ``rows``: row ``rows[t]`` of ``rt``'s output ``q``, the columns
+        of t's embedding, commanded joints only, home elsewhere."""
         qn = q.double().numpy()
         if not np.isfinite(qn).all():
             summary.reject("output_non_finite")
             return None
         out = {}
-        rows = list(rows)
-        for i, t in enumerate(rt.targets):
-            row = rows[i] if i < len(rows) else rows[0]
+        for t, row in rows.items():
             full = self.homes[t].copy()
             idx = self.commanded[t]
-            full[idx] = qn[row, rt.slices[t]][idx]
+            full[idx] = qn[row, rt.slices[self.embedded[t]]][idx]
             out[t] = full
         return out
 

@@ -77,7 +77,7 @@ _TOP_KEYS = ("name", "bus", "supervisor", "alignment", "robots", "nodes", "remot
 _ROBOT_KEYS = ("profile", "driver", "mock", "host", "limits", "workspace", "state_rate_hz",
                "status_rate_hz", "applied_rate_hz", "restart")
 #: Node-config fields the runtime fills in; a config may not set them.
-_INJECTED = ("node_name", "alignment")
+_INJECTED = ("node_name", "alignment", "profiles")
 #: Host timeouts above this are only plausible in milliseconds [s].
 _MAX_TIMEOUT_S = 1.0
 #: Joint values beyond this are only plausible in degrees [rad].
@@ -472,7 +472,7 @@ _PATH_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 def _parse_node(name: str, data: Any, source: str, base: Path,
-                alignment: AlignmentConfig) -> NodeSpec:
+                alignment: AlignmentConfig, profiles: dict[str, str]) -> NodeSpec:
     from xcontrol.bus.keys import is_valid_name
 
     where = _where(source, f"nodes.{name}")
@@ -490,14 +490,15 @@ def _parse_node(name: str, data: Any, source: str, base: Path,
     for key in _INJECTED:
         if key in data:
             raise ConfigError(f"{where}.{key}: set by the runtime (the node's name is its key; "
-                              "frames come from the top-level alignment section)")
+                              "frames come from the top-level alignment section, profiles "
+                              "from the robots section)")
     for key in _PATH_FIELDS[kind]:
         if key in data:
             data[key] = _resolve(data[key], base)
     cls = _node_classes()[kind]
     cfg = _build(cls, {**data, "node_name": name}, where)
     if kind in ("retarget", "policy"):
-        cfg = dataclasses.replace(cfg, alignment=alignment)
+        cfg = dataclasses.replace(cfg, alignment=alignment, profiles=dict(profiles))
     return NodeSpec(name=name, kind=kind, config=cfg, restart=restart)
 
 
@@ -537,7 +538,8 @@ def parse_config(data: Any, source: str = "<python>", base_dir: str | Path | Non
                           "robots:, or list remote.robots)")
     robots = {str(n): _parse_robot(str(n), d, source, base) for n, d in raw_robots.items()}
     raw_nodes = _mapping(top.get("nodes"), _where(source, "nodes"), "nodes")
-    nodes = {str(n): _parse_node(str(n), d, source, base, alignment)
+    profiles = {n: r.profile for n, r in robots.items()}
+    nodes = {str(n): _parse_node(str(n), d, source, base, alignment, profiles)
              for n, d in raw_nodes.items()}
     return RuntimeConfig(source=source, name=name, bus=bus, supervisor=supervisor,
                          alignment=alignment, robots=robots, nodes=nodes, remote=remote)
@@ -686,10 +688,12 @@ def _check_policy(c: Any, cfg: RuntimeConfig, at: str) -> None:
     from xcontrol.policy.goals import load_goal_sequence, validate_sequence
     from xcontrol.policy.runner import load_policy
     from xcontrol.retarget.latent import default_checkpoint
+    from xcontrol.robots.catalog import load_robot
 
     latent = Path(c.checkpoint) if c.checkpoint is not None else default_checkpoint()
     try:
-        load_checkpoint(latent, kind="latent", require_robots=(c.robot,))
+        load_checkpoint(latent, kind="latent",
+                        require_robots=(load_robot(_profile_of(c.robot, cfg)).name,))
     except CheckpointError as e:
         raise _checkpoint_error(e, at, "checkpoint", c.checkpoint) from e
     try:

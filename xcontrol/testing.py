@@ -80,18 +80,19 @@ def wait_connected(session: zenoh.Session, peers: int, timeout_s: float = 2.0) -
 
 @contextmanager
 def loopback_sessions(n: int = 2, *, namespace: str = DEFAULT_NAMESPACE,
-                      timeout_s: float = 2.0) -> Iterator[list[zenoh.Session]]:
+                      timeout_s: float = 2.0, port: int | None = None
+                      ) -> Iterator[list[zenoh.Session]]:
     """Open ``n`` meshed peer sessions on 127.0.0.1 and close them all on exit.
 
-    The first listens on a free port, the others join it; on entry every session is connected
-    to the ``n - 1`` others.
+    The first listens on ``port`` (default: a free one), the others join it; on entry every
+    session is connected to the ``n - 1`` others.
 
     Raises:
         BusError: A session failed to open or the mesh did not form within ``timeout_s`` [s].
     """
     if n < 1:
         raise BusError(f"loopback_sessions needs n >= 1, got {n}")
-    port = free_port()
+    port = free_port() if port is None else port
     with ExitStack() as stack:
         sessions: list[zenoh.Session] = []
         for i in range(n):

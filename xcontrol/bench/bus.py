@@ -10,10 +10,17 @@ same monotonic clock, so the latency is ``receive time - t_ns``. Measured:
 * throughput: JointTargets published back to back for ``--seconds`` with the target preset
   (congestion control DROP): puts per second, and messages per second received and decoded;
 * e-stop under a flood: EStops (preset ESTOP) every 10 ms while another thread floods targets,
-  p50/p99/max [ms].
+  p50/p99/max [ms];
+* paced hops, as nodes see them: a HumanPose every 1/30 s with both ends asleep in between,
+  (a) to a subscriber in this process and (b) to a probe *process* of its own (the
+  pipeline's hop probe, :func:`hop_probe`); and (c) the operating system's floor for any
+  cross-process hop: an 8-byte write to a pipe that another process is blocked reading, paced
+  the same way.
 
-Both sessions share one Python process (and its GIL), so the figures are an upper bound for the
-latency between two node processes.
+The back-to-back latency (both sessions in one process, the next message sent as soon as the
+last arrived) is the bus's best case. Between node processes that sleep between messages each
+hop also pays for waking the receiving process and Zenoh's runtime threads in it: the paced
+cross-process figure, which (c) bounds from below.
 
 Example: ``xcontrol bench bus --json``
 """
@@ -46,6 +53,13 @@ def _at_least_10(text: str) -> int:
     return value
 
 
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def _positive(text: str) -> float:
     value = float(text)
     if not value > 0:
@@ -57,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--count", type=_at_least_10, default=2000,
                         help="latency samples per message type (default 2000)")
+    parser.add_argument("--paced", type=_non_negative, default=150,
+                        help="paced-hop samples (in process, to another process, pipe floor) "
+                             "at 30 Hz; 0 skips them (default 150, about 5 s each)")
     parser.add_argument("--seconds", type=_positive, default=1.0,
                         help="duration of the throughput and flood runs [s] (default 1)")
 
@@ -204,16 +221,136 @@ def _estop_under_flood(tx: Any, rx: Any, keys: Keys, seconds: float) -> dict[str
     return out
 
 
-def measure(count: int, seconds: float) -> dict[str, Any]:
+def hop_probe(bus: Any, keys: dict[str, str], conn: Any) -> None:
+    """The hop probe (run as a spawned process): record ``rx - t_ns`` [ns] of every message on
+    ``keys`` (``pose``/``target``/``applied`` -> key) until ``conn`` says stop, then send
+    ``{kind: [ns, ...]}`` back. Sends ``"ready"`` once subscribed."""
+    from xcontrol.bus import messages as msgs
+    from xcontrol.bus.session import Subscriber, open_session
+
+    types = {"pose": msgs.HumanPose, "target": msgs.JointTarget,
+             "applied": msgs.AppliedCommand}
+    got: dict[str, list[int]] = {k: [] for k in keys}
+
+    def recorder(kind: str) -> Any:
+        out = got[kind]
+
+        def on_message(m: Any) -> None:
+            out.append(time.monotonic_ns() - m.t_ns)
+        return on_message
+
+    with open_session(bus) as session:
+        subs = [Subscriber(session, key, types[kind], recorder(kind))
+                for kind, key in keys.items()]
+        conn.send("ready")
+        conn.recv()
+        for sub in subs:
+            sub.close()
+    conn.send(got)
+
+
+#: Rate of the paced measurements [Hz] (a camera's).
+PACED_HZ = 30.0
+
+
+def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dict[str, float]]:
+    """HumanPose hops every 1/PACED_HZ s: to ``rx`` in this process and to a probe process
+    joining the sessions on ``port``, both recording every message."""
+    import multiprocessing as mp
+
+    from xcontrol.bus.qos import POSE
+    from xcontrol.bus.session import Publisher, Subscriber
+    from xcontrol.testing import loopback_config
+
+    key = keys.human_pose("paced")
+    local: list[int] = []
+    ctx = mp.get_context("spawn")
+    conn, child = ctx.Pipe()
+    probe = ctx.Process(target=hop_probe, name="xcontrol-bench-bus-probe", daemon=True,
+                        args=(loopback_config(port, listen=False, namespace="bench"),
+                              {"pose": key}, child))
+    probe.start()
+    try:
+        if not conn.poll(60.0) or conn.recv() != "ready":
+            raise RuntimeError("the bus probe process did not start")
+        with Subscriber(rx, key, type(_pose()),
+                        lambda m: local.append(time.monotonic_ns() - m.t_ns)), \
+                Publisher(tx, key, type(_pose()), sender="bench", qos=POSE) as pub:
+            pub.wait_matched(5.0)
+            time.sleep(0.5)      # the probe's subscription reaches every session
+            msg = _pose()
+            warm = count // 10
+            for i in range(count + warm):
+                pub.put(msg)
+                time.sleep(1.0 / PACED_HZ)
+        conn.send("stop")
+        if not conn.poll(30.0):
+            raise RuntimeError("the bus probe process did not report")
+        remote = conn.recv()["pose"]
+    finally:
+        probe.join(5.0)
+        if probe.is_alive():
+            probe.kill()
+            probe.join()
+    out_local = _percentiles(local[warm:])
+    out_local["lost"] = float(count + warm - len(local))
+    out_remote = _percentiles(remote[warm:])
+    out_remote["lost"] = float(count + warm - len(remote))
+    return {"in_process": out_local, "cross_process": out_remote}
+
+
+def _pipe_reader(data: Any, conn: Any) -> None:
+    """Child of :func:`_pipe_wake`: read 8-byte send times until a zero, report the delays."""
+    got: list[int] = []
+    while True:
+        raw = data.recv_bytes()
+        now = time.monotonic_ns()
+        sent = int.from_bytes(raw, "little")
+        if not sent:
+            break
+        got.append(now - sent)
+    conn.send(got)
+
+
+def _pipe_wake(count: int) -> dict[str, float]:
+    """The OS floor of a paced cross-process hop: an 8-byte pipe write to a reader process
+    blocked in ``read``."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    conn, child = ctx.Pipe()
+    data_r, data_w = ctx.Pipe(duplex=False)
+    reader = ctx.Process(target=_pipe_reader, args=(data_r, child), daemon=True)
+    reader.start()
+    try:
+        time.sleep(0.3)
+        warm = count // 10
+        for _ in range(count + warm):
+            data_w.send_bytes(time.monotonic_ns().to_bytes(8, "little"))
+            time.sleep(1.0 / PACED_HZ)
+        data_w.send_bytes((0).to_bytes(8, "little"))
+        if not conn.poll(30.0):
+            raise RuntimeError("the pipe reader process did not report")
+        got = conn.recv()
+    finally:
+        reader.join(5.0)
+        if reader.is_alive():
+            reader.kill()
+            reader.join()
+    return _percentiles(got[warm:])
+
+
+def measure(count: int, seconds: float, paced: int = 150) -> dict[str, Any]:
     """Run every measurement and return the results (see the module docstring)."""
     from xcontrol.bus.keys import Keys
     from xcontrol.bus.qos import POSE, TARGET
-    from xcontrol.testing import loopback_sessions
+    from xcontrol.testing import free_port, loopback_sessions
 
     keys = Keys("bench")
     result: dict[str, Any] = {
         "codec": {"JointTarget14": _codec_us(_target()), "HumanPose": _codec_us(_pose())}}
-    with loopback_sessions(2, namespace="bench") as (tx, rx):
+    port = free_port()
+    with loopback_sessions(2, namespace="bench", port=port) as (tx, rx):
         result["latency"] = {
             "JointTarget14": _latency(tx, rx, keys.target("tiago_dual"), _target(), TARGET,
                                       count),
@@ -221,6 +358,10 @@ def measure(count: int, seconds: float) -> dict[str, Any]:
         result["throughput_JointTarget14"] = _throughput(tx, rx, keys.target("kinova_gen3"),
                                                          seconds)
         result["estop_under_flood"] = _estop_under_flood(tx, rx, keys, seconds)
+        if paced:
+            result["paced_HumanPose"] = _paced(tx, rx, port, keys, paced)
+    if paced:
+        result["paced_pipe_wake"] = _pipe_wake(paced)
     return result
 
 
@@ -240,11 +381,20 @@ def _report(r: dict[str, Any]) -> str:
     lines.append(f"e-stop under a flood of {e['flood_per_s']:.0f} targets/s [ms]: "
                  f"p50 {e['p50_ms']:.3f}  p99 {e['p99_ms']:.3f}  max {e['max_ms']:.3f}  "
                  f"(n={e['n']:.0f}, lost {e['lost']:.0f})")
+    if "paced_HumanPose" in r:
+        lines.append(f"paced hops, one HumanPose every {1000 / PACED_HZ:.1f} ms, receivers asleep "
+                     "in between [ms]:")
+        for label, s in (("in this process", r["paced_HumanPose"]["in_process"]),
+                         ("to another process", r["paced_HumanPose"]["cross_process"]),
+                         ("OS floor (pipe wake)", r["paced_pipe_wake"])):
+            lost = f", lost {s['lost']:.0f}" if "lost" in s else ""
+            lines.append(f"  {label:20s} p50 {s['p50_ms']:.3f}  p99 {s['p99_ms']:.3f}  "
+                         f"max {s['max_ms']:.3f}  (n={s['n']:.0f}{lost})")
     return "\n".join(lines) + "\n"
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``xcontrol bench bus``."""
-    result = measure(args.count, args.seconds)
+    result = measure(args.count, args.seconds, args.paced)
     sys.stdout.write(json.dumps(result) + "\n" if args.json else _report(result))
     return 0

@@ -149,38 +149,12 @@ def _open_frames(args: argparse.Namespace, tmp: Path) -> tuple[str, Any, Any]:
 _HOPS = ("pose", "target", "applied")
 
 
-def _probe_main(bus: Any, keys: dict[str, str], conn: Any) -> None:
-    """The hop probe (a spawned process): record ``rx - t_ns`` [ns] of every message on
-    ``keys`` (kind -> key) until ``conn`` says stop, then send ``{kind: [ns, ...]}`` back."""
-    from xcontrol.bus import messages as msgs
-    from xcontrol.bus.session import Subscriber, open_session
-
-    types = {"pose": msgs.HumanPose, "target": msgs.JointTarget,
-             "applied": msgs.AppliedCommand}
-    got: dict[str, list[int]] = {k: [] for k in keys}
-
-    def recorder(kind: str) -> Any:
-        out = got[kind]
-
-        def on_message(m: Any) -> None:
-            out.append(time.monotonic_ns() - m.t_ns)
-        return on_message
-
-    with open_session(bus) as session:
-        subs = [Subscriber(session, key, types[kind], recorder(kind))
-                for kind, key in keys.items()]
-        conn.send("ready")
-        conn.recv()
-        for sub in subs:
-            sub.close()
-    conn.send(got)
-
-
 def measure(args: argparse.Namespace) -> dict[str, Any]:
     """Run the pipeline for ``args.frames`` frames; the figures (see the module docstring)."""
     import numpy as np
     import torch
 
+    from xcontrol.bench.bus import hop_probe
     from xcontrol.bus import messages as msgs
     from xcontrol.bus import qos
     from xcontrol.bus.session import Publisher, Subscriber, open_session
@@ -237,7 +211,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
 
     ctx = mp.get_context("spawn")
     probe_conn, child_conn = ctx.Pipe()
-    probe = ctx.Process(target=_probe_main, name="xcontrol-bench-hop-probe", daemon=True,
+    probe = ctx.Process(target=hop_probe, name="xcontrol-bench-hop-probe", daemon=True,
                         args=(node_bus(cfg.bus), {"pose": keys.human_pose("bench"),
                                                   "target": keys.target(robot),
                                                   "applied": keys.applied(robot)}, child_conn))

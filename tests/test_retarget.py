@@ -74,6 +74,31 @@ def test_ik_baseline_matches_the_human_better_than_the_home_pose():
     assert (q >= lim.lower - 1e-9).all() and (q <= lim.upper + 1e-9).all()
 
 
+def test_latent_seeded_ik_never_ends_worse_than_its_seeds():
+    """Each frame's seed is one of the candidates the optimizer starts from, so the frame's S
+    can only go down from the seed's (a deliberately poor seed here: the home pose)."""
+    from xcontrol.errors import XControlError
+    from xcontrol.representation.metrics import similarity
+
+    robot = load_robot("kinova_gen3", dtype=torch.float64)
+    motion = reaching_motion(1, fps=10.0, seed=3).slice(0, 5)
+    _, feats = human_motion_features(motion.keypoints, motion.names, robot.segment_names)
+    feats = {s: f for s, f in feats.items() if s in robot.segment_names}
+    seeds = np.repeat(np.asarray(robot.home)[None], motion.frames, 0)
+    ik = IKRetargeter(robot, iters_first=10, iters=5)
+    q = ik.solve_sequence(feats, seeds=seeds)
+
+    def cost(qq):
+        with torch.no_grad():
+            f = robot.features(torch.tensor(qq))
+            return sum(similarity(feats, f, s, 1.0) for s in robot.segment_names).numpy()
+
+    assert np.all(cost(q) <= cost(seeds) + 1e-9)
+    assert cost(q).mean() < 0.5 * cost(seeds).mean()
+    with pytest.raises(XControlError, match=r"seeds must be \(5, 7\)"):
+        ik.solve_sequence(feats, seeds=seeds[:3])
+
+
 def test_motion_missing_required_keypoints_names_them():
     names = tuple(k for k in KEYPOINTS if k not in ("r_elbow", "r_wrist"))
     m = Motion(keypoints=np.zeros((3, len(names), 3)), names=names, fps=10.0, source="clip.bvh")
@@ -103,21 +128,38 @@ def test_retarget_cli_writes_and_refuses_to_overwrite(checkpoint, motion_file, t
     assert main(["retarget", "--motion", str(out), "--source", "tiago_dual", "--target",
                  "kinova_gen3", "--checkpoint", str(checkpoint), "--out", str(out2)]) == 0
     assert JointTrajectory.load(out2).q.shape == (30, 7)
+    assert main(["retarget", "--motion", str(out), "--source", "tiago_dual", "--target",
+                 "kinova_gen3", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "x.npz"),
+                 "--method", "ik"]) == 2
+    assert "supports --method latent only, not ik" in capsys.readouterr().err
+
+
+def test_retarget_cli_latent_seeded_ik(checkpoint, motion_file, tmp_path):
+    out = tmp_path / "k.npz"
+    assert main(["retarget", "--motion", str(motion_file), "--target", "kinova_gen3",
+                 "--checkpoint", str(checkpoint), "--out", str(out),
+                 "--method", "latent+ik"]) == 0
+    traj = JointTrajectory.load(out)
+    assert traj.method == "latent+ik" and traj.q.shape == (30, 7)
+    lim = load_robot("kinova_gen3").limits
+    assert (traj.q >= lim.lower - 1e-9).all() and (traj.q <= lim.upper + 1e-9).all()
 
 
 def test_eval_retarget_json_has_the_table_fields(checkpoint, motion_file, capsys):
     assert main(["eval", "retarget", "--motion", str(motion_file), "--targets", "kinova_gen3",
-                 "--method", "latent,ik", "--checkpoint", str(checkpoint), "--max-frames", "5",
-                 "--ik-iters", "5", "--json"]) == 0
+                 "--method", "latent,ik,latent+ik", "--checkpoint", str(checkpoint),
+                 "--max-frames", "5", "--ik-iters", "5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     rows = {r["method"]: r for r in out["results"]}
-    assert set(rows) == {"latent", "ik"}
+    assert set(rows) == {"latent", "ik", "latent+ik"}
     for r in rows.values():
         for key in ("source", "target", "frames", "rs", "limb_deg", "nds", "nvs", "ms_per_frame"):
             assert key in r
         assert r["frames"] == 5 and r["source"] == "human" and r["target"] == "kinova_gen3"
-    # The optimizer beats an untrained 4-step model on the metric it optimizes.
+    # The optimizer beats an untrained 4-step model on the metric it optimizes, and seeding
+    # it with that model's output still polishes it.
     assert rows["ik"]["nds"] < rows["latent"]["nds"]
+    assert rows["latent+ik"]["nds"] < rows["latent"]["nds"]
 
 
 def test_eval_retarget_segments_scores_only_those(checkpoint, motion_file, capsys):

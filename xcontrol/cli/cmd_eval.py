@@ -19,7 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--motion", required=True, nargs="+", type=Path, help="human motion files")
     r.add_argument("--targets", required=True, help="comma-separated target robots")
     r.add_argument("--source", default="human", help="human (default) or a robot name")
-    r.add_argument("--method", default="latent", help="latent, ik, or latent,ik for both")
+    r.add_argument("--method", default="latent",
+                   help="comma-separated: latent, ik (the per-frame IK baseline), latent+ik "
+                        "(IK seeded per frame by the latent model); e.g. latent,ik")
     r.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
     r.add_argument("--segments", help="comma-separated segments the metrics average over, e.g. "
                    "RA (default: every segment source and target share)")
@@ -39,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_retarget(args: argparse.Namespace) -> int:
     from xcontrol.errors import XControlError
-    from xcontrol.evaluation.retarget import aggregate, evaluate_pair, format_table
+    from xcontrol.evaluation.retarget import METHODS, aggregate, evaluate_pair, format_table
     from xcontrol.human.io import load_motion
     from xcontrol.retarget.latent import LatentRetargeter
 
@@ -58,9 +60,10 @@ def run_retarget(args: argparse.Namespace) -> int:
                                 f"use {', '.join(SEGMENTS)}")
     methods = [m for m in args.method.split(",") if m]
     for m in methods:
-        if m not in ("latent", "ik"):
-            raise XControlError(f"--method: unknown method {m!r}; use latent, ik or latent,ik")
-    needs_latent = "latent" in methods or args.source != "human"
+        if m not in METHODS:
+            raise XControlError(f"--method: unknown method {m!r}; use one or more of "
+                                f"{', '.join(METHODS)}, comma-separated")
+    needs_latent = any(m != "ik" for m in methods) or args.source != "human"
     need = tuple(targets) + (() if args.source == "human" else (args.source,))
     latent = LatentRetargeter.from_checkpoint(args.checkpoint, require_robots=need) \
         if needs_latent else None

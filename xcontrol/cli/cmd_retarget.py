@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "ROBOT, that robot's joint trajectory (.npz)")
     p.add_argument("--target", required=True, help="target robot")
     p.add_argument("--source", default="human", help="human (default) or a robot name")
-    p.add_argument("--method", default="latent", choices=("latent", "ik"))
+    p.add_argument("--method", default="latent", choices=("latent", "ik", "latent+ik"),
+                   help="latent (default), ik (the per-frame IK baseline) or latent+ik (IK "
+                        "seeded per frame by the latent model: slower, closer)")
     p.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
     p.add_argument("--out", required=True, type=Path, help="output trajectory .npz")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
@@ -39,23 +41,27 @@ def run(args: argparse.Namespace) -> int:
         raise XControlError(f"{args.out} already exists; pass --force to overwrite it")
     if args.source == "human":
         motion = load_motion(args.motion)
-        if args.method == "latent":
+        seeds = None
+        if args.method != "ik":
             rt = LatentRetargeter.from_checkpoint(args.checkpoint, require_robots=(args.target,))
             traj = rt.retarget_motion(motion, args.target)
-        else:
+            seeds = traj.q
+        if args.method != "latent":
             robot = load_robot(args.target, dtype=torch.float64)
             _, feats = human_motion_features(motion.keypoints, motion.names,
                                              robot.segment_names, motion.source)
-            q = IKRetargeter(robot).solve_sequence(feats)
+            q = IKRetargeter(robot).solve_sequence(feats, seeds=seeds)
             traj = JointTrajectory(robot=args.target, joint_names=robot.joint_names,
-                                   t=motion.timestamps, q=q, source=motion.source, method="ik")
+                                   t=motion.timestamps, q=q, source=motion.source,
+                                   method=args.method)
     else:
         src = JointTrajectory.load(args.motion)
         if src.robot != args.source:
             raise XControlError(f"{args.motion}: trajectory is of robot {src.robot!r}, not "
                                 f"--source {args.source!r}")
         if args.method != "latent":
-            raise XControlError("robot-to-robot retargeting supports --method latent only")
+            raise XControlError(f"robot-to-robot retargeting supports --method latent only, "
+                                f"not {args.method}")
         rt = LatentRetargeter.from_checkpoint(args.checkpoint,
                                               require_robots=(args.source, args.target))
         traj = rt.retarget_trajectory(src, args.target)

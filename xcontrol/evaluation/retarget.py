@@ -54,6 +54,11 @@ def _robot_features(name: str, q: np.ndarray) -> dict[str, SegmentFeatures]:
         return model.features(torch.as_tensor(q, dtype=torch.float64))
 
 
+#: Retargeting methods: the latent model, the per-frame IK baseline, and IK seeded per frame
+#: by the latent model (ours; see :mod:`xcontrol.retarget.ik`).
+METHODS = ("latent", "ik", "latent+ik")
+
+
 def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFeatures]:
     return {s: f for s, f in feats.items() if s in segments}
 
@@ -92,9 +97,11 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
                             f"{', '.join(unknown)}; they share {', '.join(ref)}")
     frames = motion.frames
     t0 = time.perf_counter()
-    if method == "latent":
+    if method not in METHODS:
+        raise XControlError(f"unknown method {method!r}; use {', '.join(METHODS)}")
+    if method in ("latent", "latent+ik"):
         if latent is None:
-            raise XControlError("method latent needs a checkpoint")
+            raise XControlError(f"method {method} needs a checkpoint")
         # Per-frame calls, as the real-time path runs them.
         q = np.empty((frames, tgt.dof))
         for i in range(frames):
@@ -102,10 +109,10 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
                 q[i] = latent.human_to(flat[i:i + 1], [target])[target][0]
             else:
                 q[i] = latent.robot_to(source, src_q[i:i + 1], [target])[target][0]
-    elif method == "ik":
-        q = IKRetargeter(tgt, iters=ik_iters).solve_sequence(ref)
+        if method == "latent+ik":
+            q = IKRetargeter(tgt, iters=ik_iters).solve_sequence(ref, seeds=q)
     else:
-        raise XControlError(f"unknown method {method!r}; use latent or ik")
+        q = IKRetargeter(tgt, iters=ik_iters).solve_sequence(ref)
     elapsed = time.perf_counter() - t0
     out = _subset(_robot_features(target, q), scored)
     ref = _subset(ref, scored)
@@ -136,13 +143,13 @@ def aggregate(rows: list[RetargetRow]) -> list[dict]:
 
 def format_table(results: list[dict]) -> str:
     """Table I layout: one line per (source, target, method)."""
-    head = (f"{'source':<12} {'target':<12} {'method':<8} {'segments':<14} {'frames':>6} "
+    head = (f"{'source':<12} {'target':<12} {'method':<9} {'segments':<14} {'frames':>6} "
             f"{'RS':>8} "
             f"{'limb deg':>9} {'NDS':>8} {'NVS (1/s)':>10} {'ms/frame':>9}")
     lines = [head, "-" * len(head)]
     for r in results:
         segs = "+".join(r["segments"])
-        lines.append(f"{r['source']:<12} {r['target']:<12} {r['method']:<8} {segs:<14} "
+        lines.append(f"{r['source']:<12} {r['target']:<12} {r['method']:<9} {segs:<14} "
                      f"{r['frames']:>6} "
                      f"{r['rs']:>8.4f} {r['limb_deg']:>9.3f} {r['nds']:>8.4f} "
                      f"{r['nvs']:>10.4f} {r['ms_per_frame']:>9.3f}")

@@ -4,6 +4,11 @@ For each frame, minimize the paper's similarity ``sum_k S_k(source, FK(q))`` ove
 segments, over joints ``q`` within the limits (parametrized as ``q = mid + half * tanh(u)``), with
 L-BFGS and differentiable FK, warm-started from the previous frame's solution. It is the
 quality and speed reference for the latent model.
+
+With ``seeds`` (method ``latent+ik``, ours) every frame also starts from a given pose, the latent
+model's retargeting of that frame: the latent model picks the basin (a warm start from the last
+frame can stay in a poor local minimum for the rest of a clip), the optimization polishes within
+it, and the lower S of the two candidates wins.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from xcontrol.errors import XControlError
 from xcontrol.representation.features import SegmentFeatures
 from xcontrol.representation.metrics import similarity
 from xcontrol.robots.model import RobotModel
@@ -69,9 +75,25 @@ class IKRetargeter:
             best = int(torch.argmin(per_candidate()))
         return self._q(u.detach())[best].double().numpy()
 
-    def solve_sequence(self, target: dict[str, SegmentFeatures]) -> np.ndarray:
-        """(T, dof) joints for T frames of target features, warm-started frame to frame."""
+    def solve_sequence(self, target: dict[str, SegmentFeatures],
+                       seeds: np.ndarray | None = None) -> np.ndarray:
+        """(T, dof) joints for T frames of target features, warm-started frame to frame.
+
+        Args:
+            target: Per segment, features with T frames.
+            seeds: (T, dof) [rad]/[m] a start pose per frame (e.g. the latent model's output),
+                optimized beside the previous frame's solution; the first frame then needs no
+                random starts. ``None``: the plain baseline.
+
+        Raises:
+            XControlError: ``seeds`` is not (T, dof).
+        """
         frames = next(iter(target.values())).quats.shape[0]
+        if seeds is not None:
+            seeds = np.asarray(seeds, dtype=np.float64)
+            if seeds.shape != (frames, self.robot.dof):
+                raise XControlError(f"seeds must be ({frames}, {self.robot.dof}), got "
+                                 f"{seeds.shape}")
         dt = self.mid.dtype
         out = np.empty((frames, self.robot.dof))
         q = np.asarray(self.robot.home, dtype=np.float64)
@@ -79,7 +101,10 @@ class IKRetargeter:
             f_t = {s: SegmentFeatures(quats=f.quats[t:t + 1].to(dt), dirs=f.dirs[t:t + 1].to(dt),
                                       ee=None if f.ee is None else f.ee[t:t + 1].to(dt))
                    for s, f in target.items() if s in self.robot.segment_names}
-            if t == 0:
+            if seeds is not None:
+                starts = np.vstack([seeds[t], q])
+                q = self.solve_frame(f_t, starts, self.iters_first if t == 0 else self.iters)
+            elif t == 0:
                 starts = [self.robot.home[None]]
                 if self.starts > 1:
                     g = torch.Generator().manual_seed(0)

@@ -43,8 +43,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-import numpy as np
-
 from xcontrol.bus.keys import Keys, is_valid_name
 from xcontrol.capture.filters import OneEuroFilter, SegmentGate
 from xcontrol.capture.pose_estimator import check_model_available
@@ -57,6 +55,7 @@ from xcontrol.capture.sources import (
 )
 from xcontrol.control.timing import Clock, CycleTimer, MonotonicClock, RateLimiter
 from xcontrol.errors import ConfigError
+from xcontrol.nodes.stats import StatsReporter
 from xcontrol.representation.skeleton import SEGMENTS
 
 if TYPE_CHECKING:
@@ -348,6 +347,7 @@ def run(cfg: CaptureConfig, session: zenoh.Session, stop: threading.Event, *,
     pose_pub: Publisher[HumanPose] | None = None
     stats_pub: Publisher[NodeStats] | None = None
     token = None
+    stats: StatsReporter | None = None
     t_start = clock.now()
     logger.info("capture %s: %s source -> %s (%s)", cfg.node_name, cfg.source, key,
                 f"{rate_hz:g} Hz" if rate_hz is not None else "source rate")
@@ -358,8 +358,7 @@ def run(cfg: CaptureConfig, session: zenoh.Session, stop: threading.Event, *,
                               sender=cfg.node_name, qos=qos.STATS, clock_ns=clock_ns)
         token = qos.declare_liveliness(session, keys, cfg.node_name)
         t_start = clock.now()
-        next_stats = t_start + cfg.stats_period_s
-        last_stats = (t_start, 0)
+        stats = StatsReporter(stats_pub, cfg.stats_period_s, t_start)
         tracking = _TrackingLog(cfg.node_name, gate.min_confidence)
         while not stop.is_set():
             if cfg.max_frames and summary.frames >= cfg.max_frames:
@@ -399,10 +398,8 @@ def run(cfg: CaptureConfig, session: zenoh.Session, stop: threading.Event, *,
                     summary.invalid += 1
             timer.end()
             now = clock.now()
-            if now >= next_stats:
-                last_stats = _publish_stats(stats_pub, summary, timer, limiter, now, t_start,
-                                            last_stats)
-                next_stats = now + cfg.stats_period_s
+            if stats.due(now):
+                _report(stats, now, summary, timer, limiter)
             if limiter is not None:
                 limiter.sleep()
     finally:
@@ -410,8 +407,8 @@ def run(cfg: CaptureConfig, session: zenoh.Session, stop: threading.Event, *,
         summary.elapsed_s = max(end - t_start, 0.0)
         summary.overruns = limiter.overruns if limiter is not None else timer.overruns
         try:
-            if stats_pub is not None:
-                _publish_stats(stats_pub, summary, timer, limiter, end, t_start, (t_start, 0))
+            if stats is not None:
+                _report(stats, end, summary, timer, limiter, final=True)
         except Exception:  # the run's own error (if any) matters more than the last stats
             logger.exception("capture %s: cannot publish the final NodeStats", cfg.node_name)
         if token is not None:
@@ -461,23 +458,9 @@ class _TrackingLog:
             logger.info("capture %s: tracking%s", self.node, extra)
 
 
-def _publish_stats(pub: Publisher[NodeStats], summary: CaptureSummary, timer: CycleTimer,
-                   limiter: RateLimiter | None, now: float, t_start: float,
-                   last: tuple[float, int]) -> tuple[float, int]:
-    """Publish NodeStats (rate over the time since ``last``); return the new ``last``."""
-    from xcontrol.bus.messages import NodeStats
-
-    t_last, n_last = last
-    span = now - t_last
-    rate = (summary.published - n_last) / span if span > 0.0 else 0.0
-    cycle = timer.stats()["cycle"]
-    p50, p99 = cycle["p50"], cycle["p99"]
-    msg = NodeStats(rate_hz=max(rate, 0.0),
-                    ticks=summary.frames,
-                    overruns=limiter.overruns if limiter is not None else timer.overruns,
-                    cycle_p50_s=p50 * 1e-6 if np.isfinite(p50) else 0.0,
-                    cycle_p99_s=p99 * 1e-6 if np.isfinite(p99) else 0.0,
-                    uptime_s=max(now - t_start, 0.0),
-                    counters=summary.counters())
-    pub.put(msg)
-    return now, summary.published
+def _report(stats: StatsReporter, now: float, summary: CaptureSummary, timer: CycleTimer,
+            limiter: RateLimiter | None, *, final: bool = False) -> None:
+    """The node's NodeStats: poses published per second, frames read, its counters."""
+    stats.publish(now, summary.frames, counted=summary.published,
+                  overruns=limiter.overruns if limiter is not None else timer.overruns,
+                  timer=timer, counters=summary.counters(), final=final)

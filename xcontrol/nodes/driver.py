@@ -48,6 +48,7 @@ from xcontrol.bus.keys import Keys, is_valid_name
 from xcontrol.control.host import HostConfig
 from xcontrol.control.timing import Clock, MonotonicClock
 from xcontrol.errors import ConfigError, DriverError
+from xcontrol.nodes.stats import StatsReporter
 
 if TYPE_CHECKING:
     import zenoh
@@ -469,6 +470,7 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
     pubs: list[Any] = []
     subs: list[Any] = []
     token = None
+    stats: StatsReporter | None = None
     try:
         state_pub = publisher_for(session, keys, robot, "state", sender=name)
         applied_pub = publisher_for(session, keys, robot, "applied", sender=name)
@@ -522,10 +524,9 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
         t0 = clock.now()
         state_due = _Every(1.0 / cfg.state_rate_hz, t0)
         status_due = _Every(1.0 / cfg.status_rate_hz, t0)
-        stats_due = _Every(cfg.stats_period_s, t0 + cfg.stats_period_s)
+        stats = StatsReporter(stats_pub, cfg.stats_period_s, t0)
         applied_period = 1.0 / cfg.applied_rate_hz
         next_applied = t0
-        last_stats = (t0, 0)
         last_applied_seq = -2
         logger.info("driver %s: %s (%s) at %g Hz, targets on %s", name, robot,
                     cfg.driver.get("type"), rate_hz, keys.target(robot))
@@ -583,16 +584,15 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
             if status_changed.is_set() or status_due.due(now):
                 status_changed.clear()
                 publish_status(status_message())
-            if stats_due.due(now):
+            if stats.due(now):
                 count(f"pub/node/{name}/stats")
-                last_stats = _publish_stats(stats_pub, host, counts, decode, summary, now, t0,
-                                            last_stats)
+                _report(stats, now, host, counts, decode, summary)
             host.rate.sleep()
     finally:
         try:
+            if stats is not None:
+                _report(stats, clock.now(), host, counts, decode, summary, final=True)
             if len(pubs) == 4:
-                _publish_stats(pubs[3], host, counts, decode, summary, clock.now(), t0,
-                               (t0, 0))
                 pubs[2].put(status_message())
         except Exception:  # the run's own error (if any) matters more than the last report
             logger.exception("driver %s: cannot publish the final status", name)
@@ -614,27 +614,15 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
     return summary
 
 
-def _publish_stats(pub: Any, host: Any, counts: dict[str, int], decode: Any,
-                   summary: DriverNodeSummary, now: float, t0: float,
-                   last: tuple[float, int]) -> tuple[float, int]:
-    """Publish NodeStats (rate over the time since ``last``); return the new ``last``."""
-    from xcontrol.bus.messages import MAX_COUNTERS, NodeStats
+def _report(stats: StatsReporter, now: float, host: Any, counts: dict[str, int], decode: Any,
+            summary: DriverNodeSummary, *, final: bool = False) -> None:
+    """The node's NodeStats: host ticks per second, its counters, then the host's."""
+    from xcontrol.bus.messages import MAX_COUNTERS
 
-    t_last, n_last = last
-    span = now - t_last
-    rate = (summary.ticks - n_last) / span if span > 0.0 else 0.0
-    cycle = host.timer.stats()["cycle"]
-    p50, p99 = cycle["p50"], cycle["p99"]
     items = dict(counts)  # a C-level copy: safe against the callbacks' increments
     items["estops_received"] = summary.estops
     for k, v in host.counters().items():
         if v and len(items) < MAX_COUNTERS:
             items.setdefault(k, v)
-    pairs = sorted(items.items())[:MAX_COUNTERS]
-    pub.put(NodeStats(rate_hz=max(rate, 0.0), ticks=summary.ticks,
-                      overruns=host.timer.overruns + host.rate.overruns,
-                      decode_errors=decode.total,
-                      cycle_p50_s=p50 * 1e-6 if math.isfinite(p50) else 0.0,
-                      cycle_p99_s=p99 * 1e-6 if math.isfinite(p99) else 0.0,
-                      uptime_s=max(now - t0, 0.0), counters=pairs))
-    return now, summary.ticks
+    stats.publish(now, summary.ticks, overruns=host.timer.overruns + host.rate.overruns,
+                  decode_errors=decode.total, timer=host.timer, counters=items, final=final)

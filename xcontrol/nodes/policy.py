@@ -44,6 +44,7 @@ from xcontrol.bus.keys import Keys, is_valid_name
 from xcontrol.control.timing import Clock, MonotonicClock, RateLimiter
 from xcontrol.errors import ConfigError, GoalError
 from xcontrol.nodes.frames import AlignmentConfig
+from xcontrol.nodes.stats import StatsReporter
 from xcontrol.representation.skeleton import ARM_SEGMENTS
 
 if TYPE_CHECKING:
@@ -315,23 +316,20 @@ def run(cfg: PolicyNodeConfig, session: zenoh.Session, stop: threading.Event, *,
         subs.append(Subscriber(session, keys.goal(robot), msgs.Goal, on_goal, stats=decode))
         token = qos.declare_liveliness(session, keys, name)
         limiter = RateLimiter(rate_hz, clock)
-        t0 = clock.now()
-        stats_at = [t0 + cfg.stats_period_s]
+        stats = StatsReporter(stats_pub, cfg.stats_period_s, clock.now())
 
         def publish_stats() -> None:
+            """NodeStats at the control rate it paces (targets are sent only during goals)."""
             reached = sum(1 for o in summary.outcomes if o.reached)
             items = dict(counts)
             items.update(goals_reached=reached, goals_failed=len(summary.outcomes) - reached)
-            stats_pub.put(msgs.NodeStats(rate_hz=rate_hz, ticks=summary.targets,
-                                         overruns=limiter.overruns, decode_errors=decode.total,
-                                         uptime_s=max(clock.now() - t0, 0.0),
-                                         counters=sorted(items.items())[:msgs.MAX_COUNTERS]))
+            stats.publish(clock.now(), summary.targets, rate_hz=rate_hz,
+                          overruns=limiter.overruns, decode_errors=decode.total, counters=items)
             count(keys.node_stats(name))
 
         def stats_if_due(now: float) -> None:
-            if now >= stats_at[0]:
+            if stats.due(now):
                 publish_stats()
-                stats_at[0] = now + cfg.stats_period_s
 
         def tick(preemptible: bool) -> None:
             """Pace one control period; raise _Stopped on stop or a newer goal."""

@@ -47,6 +47,7 @@ from xcontrol.bus.keys import Keys, is_valid_name
 from xcontrol.control.timing import Clock, CycleTimer, MonotonicClock, RateLimiter
 from xcontrol.errors import ConfigError
 from xcontrol.nodes.frames import AlignmentConfig
+from xcontrol.nodes.stats import StatsReporter
 from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS
 
 if TYPE_CHECKING:
@@ -426,6 +427,7 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
     pubs: list[Any] = []
     token = None
     lv: Any = None
+    stats: StatsReporter | None = None
     counts: dict[str, int] = {}
     t0 = clock.now()
     try:
@@ -457,9 +459,7 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
         pub_latent = f"pub/{keys.latent(cfg.source)[ns:]}" if latent_pub is not None else ""
         logger.info("retarget %s: %s -> %s (checkpoint %s)", name, in_key,
                     ", ".join(cfg.targets), plan.checkpoint)
-        t0 = clock.now()
-        next_stats = t0 + cfg.stats_period_s
-        last_stats = (t0, 0)
+        stats = StatsReporter(stats_pub, cfg.stats_period_s, clock.now())
         if limiter is not None:
             limiter.reset()
         while not stop.is_set():
@@ -496,17 +496,14 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
                         summary.latents += 1
                         counts[pub_latent] = counts.get(pub_latent, 0) + 1
                 timer.end()
-            if now >= next_stats:
-                last_stats = _publish_stats(stats_pub, summary, counts, timer, decode, now, t0,
-                                            last_stats)
-                next_stats = now + cfg.stats_period_s
+            if stats.due(now):
+                _report(stats, now, summary, counts, timer, decode)
             if limiter is not None and msg is not None:
                 limiter.sleep()
     finally:
         try:
-            if pubs:
-                _publish_stats(pubs[-1], summary, counts, timer, decode, clock.now(), t0,
-                               (t0, 0))
+            if stats is not None:
+                _report(stats, clock.now(), summary, counts, timer, decode, final=True)
         except Exception:  # the run's own error (if any) matters more than the last stats
             logger.exception("retarget %s: cannot publish the final NodeStats", name)
         if token is not None:
@@ -523,24 +520,13 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
     return summary
 
 
-def _publish_stats(pub: Any, summary: RetargetSummary, counts: Mapping[str, int],
-                   timer: CycleTimer, decode: Any, now: float, t0: float,
-                   last: tuple[float, int]) -> tuple[float, int]:
-    """Publish NodeStats (frame rate since ``last``); return the new ``last``."""
-    from xcontrol.bus.messages import MAX_COUNTERS, NodeStats
-
-    t_last, n_last = last
-    span = now - t_last
-    rate = (summary.frames - n_last) / span if span > 0.0 else 0.0
-    cyc = timer.stats()["cycle"]
+def _report(stats: StatsReporter, now: float, summary: RetargetSummary,
+            counts: Mapping[str, int], timer: CycleTimer, decode: Any, *,
+            final: bool = False) -> None:
+    """The node's NodeStats: frames per second, its counters and rejections."""
     items = dict(counts)
     items["frames"] = summary.frames
     for reason, n in summary.rejected.items():
         items[f"rejected_{reason}"] = n
-    pub.put(NodeStats(rate_hz=max(rate, 0.0), ticks=summary.frames, overruns=timer.overruns,
-                      decode_errors=decode.total,
-                      cycle_p50_s=cyc["p50"] * 1e-6 if math.isfinite(cyc["p50"]) else 0.0,
-                      cycle_p99_s=cyc["p99"] * 1e-6 if math.isfinite(cyc["p99"]) else 0.0,
-                      uptime_s=max(now - t0, 0.0),
-                      counters=sorted(items.items())[:MAX_COUNTERS]))
-    return now, summary.frames
+    stats.publish(now, summary.frames, overruns=timer.overruns, decode_errors=decode.total,
+                  timer=timer, counters=items, final=final)

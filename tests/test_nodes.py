@@ -135,6 +135,10 @@ def test_driver_node_follows_targets_publishes_and_holds():
             # Nothing new: the watchdog holds after command_timeout_s (0.1 s).
             assert wait_until(lambda: status.snapshot()[-1].state is msgs.RobotState.HOLD, 2.0)
         summary = box[0]
+        # The final NodeStats is sent as the node stops; let it arrive.
+        recv = "recv/robot/kinova_gen3/target"
+        assert wait_until(lambda: dict(stats.snapshot()[-1].counters).get(recv) == n, 2.0), \
+            stats.snapshot()[-1].counters
     assert summary.targets == n and summary.counters["accepted"] == n
     assert summary.counters["holds"] == 1 and summary.counters["rejected_sequence"] == 0
     seen = [s.state for s in status.snapshot()]
@@ -165,11 +169,15 @@ def test_driver_node_estop_latches_until_both_keys_release():
             assert glob.wait_matched(5.0) and mine.wait_matched(5.0)
             assert wait_until(lambda: len(status.snapshot()) > 0, 5.0)
             glob.put(msgs.EStop(engage=True, reason="test stop"))
-            mine.put(msgs.EStop(engage=True, reason="arm stop"))
             assert wait_until(lambda: any(s.state is msgs.RobotState.ESTOP
                                           for s in status.snapshot()), 2.0)
             first = next(s for s in status.snapshot() if s.state is msgs.RobotState.ESTOP)
             assert first.detail == "global e-stop: test stop"
+            # Two keys, two subscribers: their order is not the bus's promise, so the arm's own
+            # e-stop goes second only once the first has latched.
+            mine.put(msgs.EStop(engage=True, reason="arm stop"))
+            assert wait_until(lambda: status.snapshot()[-1].detail == "robot e-stop: arm stop",
+                              2.0)
             # Targets are ignored while latched.
             for _ in range(5):
                 target.put(msgs.JointTarget(robot="kinova_gen3", positions=KINOVA.home,

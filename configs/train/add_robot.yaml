@@ -18,7 +18,7 @@ loss:
   contrastive: 10.0
   reconstruction: 5.0
   temporal: 0.1
-  fk_consistency: 5.0
+  fk_consistency: 15.0
 human_data:
   synthetic: true
 eval:

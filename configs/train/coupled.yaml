@@ -21,7 +21,7 @@ loss:
   reconstruction: 5.0
   latent_consistency: 1.0
   temporal: 0.1
-  fk_consistency: 5.0
+  fk_consistency: 15.0
 model:
   coupled: true
   mask_absent: true   # a robot's decoder reads zeros in the subspaces of segments it lacks (ours)

@@ -323,6 +323,10 @@ class ReachResult:
             without re-encoding).
         arm: Arm segment moved.
         refined: Whether the refinement ran.
+        path: How the trajectory was made: ``policy`` (the rollout as it is), ``refined``
+            (the rollout with the refinement's correction ramped in) or ``direct`` (the rollout
+            strayed so far that every corrected path left the workspace box: a minimum-jerk
+            joint path from the start to the refined pose instead).
         start_jump_rad: Largest arm-joint change between the start pose and the first frame
             [rad]/[m]. The decoded pose of the start latent differs from the start pose by the
             latent model's reconstruction error; that offset is faded out over the horizon
@@ -343,6 +347,7 @@ class ReachResult:
     refined: bool
     start_jump_rad: float
     wall_s: float
+    path: str = "policy"
 
     @property
     def steps(self) -> int:
@@ -762,33 +767,41 @@ class PolicyRunner:
             best_q, err = self._restart(best_q, err, goal, cfg)
         return best_q, err
 
-    def _restart(self, q: torch.Tensor, err: torch.Tensor, goal: torch.Tensor,
-                 cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor]:
-        """Re-run the joint stage for the trials of (B, dof) ``q`` whose ``err`` (B,) [m] is
-        over the tolerance, from ``cfg.restarts`` seeds around ``q`` each (uniform noise of
-        half-width k/restarts x range for k = 1..restarts, within the limits), all in one batch.
-        Per trial it keeps the solution within tolerance nearest to ``q`` (max joint change),
-        else the lowest error. Returns the (q, error [m]) of all trials."""
-        bad = torch.nonzero(err > self.tolerance_m)[:, 0]
-        if not len(bad):
-            return q, err
-        k, n = cfg.restarts, len(bad)
+    def _restart_candidates(self, q: torch.Tensor, goal: torch.Tensor, cfg: RefineConfig
+                            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The joint stage re-run for (n, dof) poses ``q`` from ``cfg.restarts`` seeds around
+        each (uniform noise of half-width k/restarts x range for k = 1..restarts, within the
+        limits), all in one batch. Returns the candidates ``(restarts, n, dof)`` ranked per
+        trial: those within the tolerance first, by their max joint change from ``q``, then
+        the others by error; and their errors ``(restarts, n)`` [m]."""
+        k, n = cfg.restarts, q.shape[0]
         gen = torch.Generator().manual_seed(0)
         span = self._q_hi - self._q_lo
         width = torch.arange(1, k + 1, dtype=q.dtype).repeat_interleave(n) / k     # (k n,)
-        qb = q[bad].repeat(k, 1)                                                  # (k n, dof)
+        qb = q.repeat(k, 1)                                                       # (k n, dof)
         noise = (torch.rand(k * n, len(span), generator=gen, dtype=q.dtype) * 2 - 1) * span
         seeds = qb.clone()
         seeds[:, self.joints] = torch.clamp(qb[:, self.joints] + width[:, None] * noise,
                                             min=self._q_lo, max=self._q_hi)
-        cand, cerr = self._polish(seeds, goal[bad].repeat(k, 1),
-                                  replace(cfg, restarts=0))
+        cand, cerr = self._polish(seeds, goal.repeat(k, 1), replace(cfg, restarts=0))
         cand, cerr = cand.view(k, n, -1), cerr.view(k, n)
-        move = (cand[..., self.joints] - q[bad][None, :, self.joints]).abs().amax(-1)
-        # Within tolerance: rank by the joint change; otherwise by the error (after all ok).
+        move = (cand[..., self.joints] - q[None, :, self.joints]).abs().amax(-1)
         score = torch.where(cerr <= self.tolerance_m, move, 1e6 + cerr)
-        pick = score.argmin(0)
-        best, best_err = cand[pick, torch.arange(n)], cerr[pick, torch.arange(n)]
+        order = score.argsort(0)                                                  # (k, n)
+        cols = torch.arange(n)[None, :].expand(k, n)
+        return cand[order, cols], cerr[order, cols]
+
+    def _restart(self, q: torch.Tensor, err: torch.Tensor, goal: torch.Tensor,
+                 cfg: RefineConfig) -> tuple[torch.Tensor, torch.Tensor]:
+        """For the trials of (B, dof) ``q`` whose ``err`` (B,) [m] is over the tolerance, the
+        first of :meth:`_restart_candidates` (the solution within tolerance nearest to ``q``,
+        else the lowest error) where it lowers the error. Returns (q, error [m]) of all
+        trials."""
+        bad = torch.nonzero(err > self.tolerance_m)[:, 0]
+        if not len(bad):
+            return q, err
+        cand, cerr = self._restart_candidates(q[bad], goal[bad], cfg)
+        best, best_err = cand[0], cerr[0]
         better = best_err < err[bad]
         out_q, out_err = q.clone(), err.clone()
         out_q[bad] = torch.where(better[:, None], best, q[bad])
@@ -811,6 +824,98 @@ class PolicyRunner:
         out_z = z.clone()
         out_z[:, self.z_slice] = best_z
         return out_z.detach(), best_q, err
+
+    def _blend(self, q_final: torch.Tensor, q_policy: torch.Tensor, frames: list, steps: int,
+               cfg: RefineConfig, goal: np.ndarray, policy_err: float
+               ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The last frames of a rollout with the correction ``q_final - q_policy`` (dof,)
+        ramped in, as float64 ``(q (m, dof), ee (m, 3))``; ``None`` when the result is not
+        better than the policy's (``policy_err`` [m], in the float64 FK: the refinement
+        compares iterates in the batched float32 FK) or the end effector leaves the arm's
+        workspace box on the way (where the policy's own path stayed inside it): the driver's
+        shield would refuse those targets, and a restart can land on a pose the ramp reaches
+        only by sweeping, say, through the table.
+
+        The ramp is minimum jerk over the last m frames in joint space, on top of the policy's
+        own motion: linear in the joints, so its speed is bounded as :meth:`_blend_frames`
+        computed.
+        """
+        correction = q_final - q_policy
+        m = self._blend_frames(correction, steps, cfg)
+        ramp = self._ramp(m)
+        with torch.no_grad():
+            qb = torch.stack([f[0][0] for f in frames[-m:]])
+            qb[:, self.joints] = torch.clamp(
+                qb[:, self.joints] + ramp[:, None] * correction[self.joints],
+                min=self._q_lo, max=self._q_hi)
+            qb[-1] = q_final
+        qb64 = qb.double().numpy()
+        eeb = np.stack([self.ee(row) for row in qb64])
+        if not np.linalg.norm(eeb[-1] - goal) < policy_err:
+            return None
+        policy_inside = self._inside(np.stack([f[1][0].double().numpy() for f in frames[-m:]]))
+        if policy_inside and not self._inside(eeb):
+            return None
+        return qb64, eeb
+
+    def _final_poses(self, q_latent: torch.Tensor, goal: torch.Tensor, policy_err: float,
+                     cfg: RefineConfig, restarts: bool) -> list[torch.Tensor]:
+        """Refined final poses (dof,) for one trial, best first: the joint stage's (without
+        it, the latent stage's ``q_latent`` (1, dof)) and, with ``restarts`` or where that one
+        misses the tolerance, the restarts' that end closer than ``policy_err`` [m] (those
+        within the tolerance ahead of a joint-stage pose outside it)."""
+        if not cfg.joint_iterations:
+            return [q_latent[0]]
+        qp, err_p = self._polish(q_latent, goal, replace(cfg, restarts=0))
+        within = float(err_p[0]) <= self.tolerance_m
+        if not cfg.restarts or (within and not restarts):
+            return [qp[0]]
+        cand, cerr = self._restart_candidates(qp, goal, cfg)
+        ranked = [(c, float(e)) for c, e in zip(cand[:, 0], cerr[:, 0], strict=True)
+                  if float(e) < policy_err]
+        if within:
+            return [qp[0]] + [c for c, _ in ranked]
+        return ([c for c, e in ranked if e <= self.tolerance_m] + [qp[0]]
+                + [c for c, e in ranked if e > self.tolerance_m])
+
+    def _path(self, poses: list[torch.Tensor], q_policy: torch.Tensor, q_start: torch.Tensor,
+              frames: list, steps: int, cfg: RefineConfig, goal: np.ndarray, policy_err: float
+              ) -> tuple[str, np.ndarray, np.ndarray] | None:
+        """The first acceptable way to one of ``poses`` (best first): the rollout with the
+        correction ramped in (``refined``, :meth:`_blend`) for any pose, else a direct joint
+        path from the start (``direct``, :meth:`_direct`); ``(how, q, ee)`` of the frames it
+        replaces, or ``None``."""
+        for pose in poses:
+            got = self._blend(pose, q_policy, frames, steps, cfg, goal, policy_err)
+            if got is not None:
+                return ("refined", *got)
+        for pose in poses:
+            got = self._direct(pose, q_start, steps, goal, policy_err)
+            if got is not None:
+                return ("direct", *got)
+        return None
+
+    def _inside(self, ee: np.ndarray) -> bool:
+        """Whether every (n, 3) end-effector point [m] is in the arm's workspace box (body
+        frame; always true without one)."""
+        if self.workspace is None:
+            return True
+        lo, hi = self.workspace
+        return bool(np.all((ee >= lo - 1e-9) & (ee <= hi + 1e-9)))
+
+    def _direct(self, q_final: torch.Tensor, q_start: torch.Tensor, steps: int,
+                goal: np.ndarray, policy_err: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """A minimum-jerk joint path over all ``steps`` frames from the start pose to
+        ``q_final``, as float64 ``(q (steps, dof), ee (steps, 3))`` (frames 1..steps); ``None``
+        unless it ends closer than ``policy_err`` [m] and stays in the workspace box."""
+        ramp = self._ramp(steps).double().numpy()
+        q0, q1 = q_start.double().numpy(), q_final.double().numpy()
+        qd = q0[None] + ramp[:, None] * (q1 - q0)[None]
+        qd[-1] = q1
+        eed = np.stack([self.ee(row) for row in qd])
+        if not np.linalg.norm(eed[-1] - goal) < policy_err or not self._inside(eed):
+            return None
+        return qd, eed
 
     def _blend_frames(self, correction: torch.Tensor, steps: int, cfg: RefineConfig) -> int:
         """Frames over which a final-pose ``correction`` (dof,) [rad]/[m] is ramped in: at
@@ -866,30 +971,22 @@ class PolicyRunner:
         ees = np.vstack([self.ee(q0)[None]] + [f[1].double().numpy() for f in frames])
         policy_err = float(np.linalg.norm(ees[-1] - p))
         cfg = RefineConfig() if refine is True else (refine or None)
+        path = "policy"
         if cfg is not None:
             zr, qr, _ = self._refine(q, z, goal_t, cfg)
-            if cfg.joint_iterations:
-                qr, _ = self._polish(qr, goal_t, cfg)
-            if not torch.equal(qr, q):
-                # The correction ramps in over the last m frames in joint space (minimum jerk),
-                # on top of the policy's own motion: linear in the joints, so its speed is
-                # bounded as _blend_frames computed.
-                m = self._blend_frames(qr[0] - q[0], steps, cfg)
-                ramp = self._ramp(m)
-                with torch.no_grad():
-                    qb = torch.stack([f[0][0] for f in frames[-m:]])
-                    qb[:, self.joints] = torch.clamp(
-                        qb[:, self.joints] + ramp[:, None] * (qr[0] - q[0])[self.joints],
-                        min=self._q_lo, max=self._q_hi)
-                    qb[-1] = qr[0]
-                qb64 = qb.double().numpy()
-                eeb = np.stack([self.ee(row) for row in qb64])
-                # Accept only what lowers the error in the float64 FK too (the refinement
-                # compares iterates in the batched float32 FK).
-                if np.linalg.norm(eeb[-1] - p) < policy_err:
-                    qs[-m:] = qb64
-                    ees[-m:] = eeb
-                    z = zr
+            # The restarts run only where the joint stage's pose misses the tolerance or no
+            # acceptable path reaches it.
+            got = None
+            for restarts in (False, True):
+                poses = self._final_poses(qr, goal_t, policy_err, cfg, restarts)
+                got = self._path(poses, q[0], qt[0], frames, steps, cfg, p, policy_err)
+                if got is not None or not cfg.restarts or not cfg.joint_iterations:
+                    break
+            if got is not None:
+                path, qb, eeb = got
+                m = len(qb)
+                qs[-m:], ees[-m:] = qb, eeb
+                z = zr
         err = float(np.linalg.norm(ees[-1] - p))
         jump = float(np.abs(qs[1, self.joints] - q0[self.joints]).max()) if steps else 0.0
         t = np.arange(steps + 1, dtype=np.float64) * self.dt
@@ -899,7 +996,7 @@ class PolicyRunner:
         zf.setflags(write=False)
         return ReachResult(t=t, q=qs, ee=ees, goal=p, error_m=err, policy_error_m=policy_err,
                            reached=err <= self.tolerance_m, tolerance_m=self.tolerance_m,
-                           latent=zf, arm=self.arm, refined=cfg is not None,
+                           latent=zf, arm=self.arm, refined=cfg is not None, path=path,
                            start_jump_rad=jump, wall_s=time.perf_counter() - t0)
 
     def run_batch(self, q_start: np.ndarray | torch.Tensor, goals_body: np.ndarray | torch.Tensor,

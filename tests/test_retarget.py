@@ -99,6 +99,26 @@ def test_latent_seeded_ik_never_ends_worse_than_its_seeds():
         ik.solve_sequence(feats, seeds=seeds[:3])
 
 
+def test_ik_from_a_single_arm_source_leaves_the_other_segments_at_their_start():
+    """kinova_gen3 -> tiago_dual: only RA is constrained; LA stays where the optimization
+    started (home), and RA still moves towards the source."""
+    tiago = load_robot("tiago_dual", dtype=torch.float64)
+    kinova = load_robot("kinova_gen3", dtype=torch.float64)
+    g = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        src = kinova.features(kinova.sample(4, g))
+    q = IKRetargeter(tiago, iters_first=20, iters=5, starts=1).solve_sequence(src)
+    home = np.asarray(tiago.home)
+    sl = tiago.segment_slice("LA")
+    np.testing.assert_allclose(q[:, sl], np.repeat(home[None, sl], 4, 0), atol=1e-9)
+    with torch.no_grad():
+        fit = tiago.features(torch.tensor(q))
+        rest = tiago.features(torch.tensor(np.repeat(home[None], 4, 0)))
+    # The first frame starts from home: the optimization can only lower its S.
+    assert (metrics.similarity(src, fit, "RA", 1.0)[0]
+            < metrics.similarity(src, rest, "RA", 1.0)[0])
+
+
 def test_motion_missing_required_keypoints_names_them():
     names = tuple(k for k in KEYPOINTS if k not in ("r_elbow", "r_wrist"))
     m = Motion(keypoints=np.zeros((3, len(names), 3)), names=names, fps=10.0, source="clip.bvh")

@@ -58,7 +58,12 @@ class IKRetargeter:
         u = self._u(q0).clone().requires_grad_(True)
         opt = torch.optim.LBFGS([u], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe",
                                 tolerance_grad=1e-9, tolerance_change=1e-12)
-        segs = self.robot.segment_names
+        # Segments the source lacks (a single-arm robot source) leave those joints free, and
+        # untouched by the optimization: they stay at their start.
+        segs = [s for s in self.robot.segment_names if s in target]
+        if not segs:
+            raise XControlError(f"{self.robot.name}: the target features share no segment "
+                                f"with the robot ({', '.join(self.robot.segment_names)})")
 
         def per_candidate() -> torch.Tensor:
             feats = self.robot.features(self._q(u))

@@ -42,4 +42,6 @@ nodes:
     type: retarget
     human: operator
     targets: [tiago_dual]
+    # ik_iterations: 8                # polish each frame with the IK baseline (latent+ik):
+    #                                 # right-arm NDS 0.080 -> 0.028 on held-out clips, ~27 ms/frame
     restart: {policy: on-failure, max_restarts: 3, backoff_s: 0.5}

@@ -270,6 +270,42 @@ def test_retarget_node_publishes_one_target_per_valid_pose(tiny):
     assert latents.snapshot()[0].segments == ("LA", "RA", "TK", "LL", "RL")
 
 
+def test_the_ik_polish_lowers_the_similarity_of_what_each_target_follows(tiny):
+    import torch
+
+    from xcontrol.errors import ConfigError
+    from xcontrol.representation.metrics import similarity
+    from xcontrol.retarget.latent import human_motion_features
+
+    base = dict(targets=("tiago_dual", "kinova_gen3"), human="op", checkpoint=tiny.latent,
+                segments={"tiago_dual": ("RA",)})
+    plain = RetargetPlan(RetargetConfig(**base))
+    polished = RetargetPlan(RetargetConfig(**base, ik_iterations=5))
+    conf = np.ones(len(KEYPOINTS))
+    home = np.asarray(TIAGO.home)
+    left = TIAGO.segment_slice("LA")
+    for p in human_poses(4):
+        a = plain.human_frame(p, conf, RetargetSummary()).targets
+        b = polished.human_frame(p, conf, RetargetSummary()).targets
+        _, feats = human_motion_features(p[None], KEYPOINTS, ("LA", "RA"))
+        for robot, model, segs in ((TIAGO, "tiago_dual", ("RA",)),
+                                   (KINOVA, "kinova_gen3", ("RA",))):
+            def cost(q, robot=robot, segs=segs):
+                with torch.no_grad():
+                    f = robot.features(torch.tensor(q[None], dtype=torch.float32))
+                return sum(float(similarity(feats, f, s, 1.0)[0]) for s in segs)
+            assert cost(b[model]) <= cost(a[model]) + 1e-6
+            lim = robot.limits
+            assert np.all(b[model] >= np.asarray(lim.lower) - 1e-9)
+            assert np.all(b[model] <= np.asarray(lim.upper) + 1e-9)
+        np.testing.assert_array_equal(b["tiago_dual"][left], home[left])   # not followed
+    assert not np.array_equal(a["kinova_gen3"], b["kinova_gen3"])
+    with pytest.raises(ConfigError, match=r"ik_iterations: must be an integer in \[0, 100\]"):
+        RetargetConfig(**base, ik_iterations=-1)
+    with pytest.raises(ConfigError, match="ik_iterations: only with a human source"):
+        RetargetConfig(targets=("tiago_dual",), robot="kinova_gen3", ik_iterations=3)
+
+
 def test_robots_named_apart_from_their_profile_retarget_like_the_profile(tiny):
     """Two deployment robots on one profile (robots.<name>.profile): each gets the profile's
     joints under its own name, equal to what the profile's own name gets."""

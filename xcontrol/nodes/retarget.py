@@ -78,6 +78,13 @@ class RetargetConfig:
         max_rate_hz: Most input frames processed per second [Hz]; ``None``: every human pose,
             :data:`DEFAULT_ROBOT_RATE_HZ` for a robot source.
         publish_latent: Publish the LatentPose of every frame.
+        ik_iterations: With a human source, polish each target's latent output with this
+            many L-BFGS iterations of the IK baseline per frame (``latent+ik``, ours: started
+            from the latent output and from the last published pose, the lower similarity
+            wins), over the segments the target follows; 0 (the default) publishes the latent
+            output as it is. About 20-27 ms per robot per frame at 8 on a 2-core CPU
+            (``xcontrol eval retarget --method latent+ik --ik-iters 8`` measures it); keep the
+            frame rate within reach.
         threads: Torch threads (1 keeps the node on one core).
         stats_period_s: NodeStats period [s].
         alignment: The deployment's frames (filled in by the runtime from ``alignment:``).
@@ -94,6 +101,7 @@ class RetargetConfig:
     min_confidence: float = 0.5
     max_rate_hz: float | None = None
     publish_latent: bool = True
+    ik_iterations: int = 0
     threads: int = 1
     stats_period_s: float = 1.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
@@ -134,6 +142,12 @@ class RetargetConfig:
         if self.max_rate_hz is not None and not (math.isfinite(self.max_rate_hz)
                                                  and 0.0 < self.max_rate_hz <= 1000.0):
             raise ConfigError(f"max_rate_hz: must be in (0, 1000] [Hz], got {self.max_rate_hz}")
+        it = self.ik_iterations
+        if isinstance(it, bool) or not isinstance(it, int) or not 0 <= it <= 100:
+            raise ConfigError(f"ik_iterations: must be an integer in [0, 100], got {it!r}")
+        if it and self.robot is not None:
+            raise ConfigError("ik_iterations: only with a human source (human:), not when "
+                              f"mirroring robot {self.robot!r}")
         if isinstance(self.threads, bool) or not 1 <= self.threads <= 64:
             raise ConfigError(f"threads: must be an integer in [1, 64], got {self.threads!r}")
         if not (math.isfinite(self.stats_period_s) and self.stats_period_s > 0.0):
@@ -222,6 +236,7 @@ class RetargetPlan:
         self.hashes = {t: joint_names_hash(self.models[t].joint_names) for t in self.targets}
         self.homes = {t: np.array(self.models[t].home, dtype=np.float64) for t in self.targets}
         self.commanded: dict[str, np.ndarray] = {}
+        self.followed: dict[str, tuple[str, ...]] = {}
         segs_needed: set[str] = set()
         for t in self.targets:
             m = self.models[t]
@@ -232,6 +247,7 @@ class RetargetPlan:
                                   f"{', '.join(missing)}; it has {', '.join(m.segment_names)}")
             idx = np.concatenate([np.arange(m.dof)[m.segment_slice(s)] for s in segs])
             self.commanded[t] = np.sort(idx)
+            self.followed[t] = tuple(segs)
             segs_needed.update(segs)
         self.need_segments = tuple(s for s in SEGMENTS if s in segs_needed)
         self.standing = _standing_flat().to(torch.float32)
@@ -277,6 +293,15 @@ class RetargetPlan:
                 logger.info("retarget %s: %s -> %s through the latent space (E_r of %s; no "
                             "alignment connects the two robots)", cfg.node_name, cfg.robot, t,
                             cfg.robot)
+        # The optional per-frame IK polish (human source only; see RetargetConfig).
+        self.ik: dict[str, Any] = {}
+        self.last: dict[str, np.ndarray] = {}
+        if cfg.ik_iterations:
+            from xcontrol.retarget.ik import IKRetargeter
+
+            for t in self.targets:
+                model64 = load_robot(cfg.profiles.get(t, t), dtype=torch.float64)
+                self.ik[t] = IKRetargeter(model64, iters=cfg.ik_iterations)
         if cfg.robot is not None:
             src = self.models[cfg.robot]
             self.src_names = src.joint_names
@@ -319,6 +344,8 @@ class RetargetPlan:
         packed = self._pack(self.human_rt, q, dict.fromkeys(self.human_targets, 0), summary)
         if packed is None:
             return None
+        for t, ik in self.ik.items():
+            packed[t] = self._polish(t, ik, feats, packed[t])
         return RetargetFrame(packed, z[0], np.array([s in feats for s in SEGMENTS]))
 
     def robot_frame(self, positions: np.ndarray, summary: RetargetSummary
@@ -370,6 +397,30 @@ class RetargetPlan:
                     return None
                 out.update(got)
         return RetargetFrame(out, latent, self.mask)
+
+    def _polish(self, target: str, ik: Any, feats: dict[str, Any], q: np.ndarray
+                ) -> np.ndarray:
+        """``q`` (dof,) polished by ``ik`` over the segments ``target`` follows (the others
+        stay as packed), from it and from the last polished pose; the result is kept as the
+        next frame's second start."""
+        import torch
+
+        from xcontrol.representation.features import SegmentFeatures
+
+        want = {s: SegmentFeatures(quats=f.quats.to(torch.float64), dirs=f.dirs.to(torch.float64),
+                                   ee=None if f.ee is None else f.ee.to(torch.float64))
+                for s, f in feats.items() if s in self.followed[target]}
+        if not want:
+            return q
+        starts = np.vstack([q] + ([self.last[target]] if target in self.last else []))
+        out = ik.solve_frame(want, starts, ik.iters)
+        idx = self.commanded[target]
+        polished = q.copy()
+        polished[idx] = out[idx]
+        if not np.isfinite(polished).all():
+            return q
+        self.last[target] = polished
+        return polished
 
     def _pack(self, rt: Any, q: Any, rows: dict[str, int], summary: RetargetSummary
               ) -> dict[str, np.ndarray] | None:

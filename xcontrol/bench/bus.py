@@ -263,6 +263,7 @@ def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dic
     from xcontrol.testing import loopback_config
 
     key = keys.human_pose("paced")
+    warm = count // 10
     local: list[int] = []
     ctx = mp.get_context("spawn")
     conn, child = ctx.Pipe()
@@ -273,14 +274,13 @@ def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dic
     try:
         if not conn.poll(60.0) or conn.recv() != "ready":
             raise RuntimeError("the bus probe process did not start")
-        with Subscriber(rx, key, type(_pose()),
+        msg = _pose()
+        with Subscriber(rx, key, type(msg),
                         lambda m: local.append(time.monotonic_ns() - m.t_ns)), \
-                Publisher(tx, key, type(_pose()), sender="bench", qos=POSE) as pub:
+                Publisher(tx, key, type(msg), sender="bench", qos=POSE) as pub:
             pub.wait_matched(5.0)
             time.sleep(0.5)      # the probe's subscription reaches every session
-            msg = _pose()
-            warm = count // 10
-            for i in range(count + warm):
+            for _ in range(count + warm):
                 pub.put(msg)
                 time.sleep(1.0 / PACED_HZ)
         conn.send("stop")

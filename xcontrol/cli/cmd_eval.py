@@ -41,8 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_retarget(args: argparse.Namespace) -> int:
     from xcontrol.errors import XControlError
-    from xcontrol.evaluation.retarget import METHODS, aggregate, evaluate_pair, format_table
+    from xcontrol.evaluation.retarget import aggregate, evaluate_pair, format_table
     from xcontrol.human.io import load_motion
+    from xcontrol.retarget import METHODS
     from xcontrol.retarget.latent import LatentRetargeter
 
     import torch

@@ -10,6 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from xcontrol.retarget import METHODS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("retarget", help="retarget a human motion or robot trajectory to a robot")
@@ -18,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "ROBOT, that robot's joint trajectory (.npz)")
     p.add_argument("--target", required=True, help="target robot")
     p.add_argument("--source", default="human", help="human (default) or a robot name")
-    p.add_argument("--method", default="latent", choices=("latent", "ik", "latent+ik"),
+    p.add_argument("--method", default="latent", choices=METHODS,
                    help="latent (default), ik (the per-frame IK baseline) or latent+ik (IK "
                         "seeded per frame by the latent model: slower, closer)")
     p.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")

@@ -20,6 +20,7 @@ from xcontrol.errors import XControlError
 from xcontrol.human.motion import Motion
 from xcontrol.representation import metrics
 from xcontrol.representation.features import SegmentFeatures
+from xcontrol.retarget import METHODS
 from xcontrol.retarget.ik import IKRetargeter
 from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
 from xcontrol.robots.catalog import load_robot
@@ -52,11 +53,6 @@ def _robot_features(name: str, q: np.ndarray) -> dict[str, SegmentFeatures]:
     model = load_robot(name, dtype=torch.float64)
     with torch.no_grad():
         return model.features(torch.as_tensor(q, dtype=torch.float64))
-
-
-#: Retargeting methods: the latent model, the per-frame IK baseline, and IK seeded per frame
-#: by the latent model (ours; see :mod:`xcontrol.retarget.ik`).
-METHODS = ("latent", "ik", "latent+ik")
 
 
 def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFeatures]:

@@ -64,7 +64,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -763,8 +763,6 @@ class PolicyRunner:
 
         _, best_q, err = self._gauss_newton(q[:, self.joints], forward, goal, self._q_lo,
                                             self._q_hi, cfg.joint_iterations, cfg.damping)
-        if cfg.restarts:
-            best_q, err = self._restart(best_q, err, goal, cfg)
         return best_q, err
 
     def _restart_candidates(self, q: torch.Tensor, goal: torch.Tensor, cfg: RefineConfig
@@ -783,7 +781,7 @@ class PolicyRunner:
         seeds = qb.clone()
         seeds[:, self.joints] = torch.clamp(qb[:, self.joints] + width[:, None] * noise,
                                             min=self._q_lo, max=self._q_hi)
-        cand, cerr = self._polish(seeds, goal.repeat(k, 1), replace(cfg, restarts=0))
+        cand, cerr = self._polish(seeds, goal.repeat(k, 1), cfg)
         cand, cerr = cand.view(k, n, -1), cerr.view(k, n)
         move = (cand[..., self.joints] - q[None, :, self.joints]).abs().amax(-1)
         score = torch.where(cerr <= self.tolerance_m, move, 1e6 + cerr)
@@ -858,25 +856,16 @@ class PolicyRunner:
             return None
         return qb64, eeb
 
-    def _final_poses(self, q_latent: torch.Tensor, goal: torch.Tensor, policy_err: float,
-                     cfg: RefineConfig, restarts: bool) -> list[torch.Tensor]:
-        """Refined final poses (dof,) for one trial, best first: the joint stage's (without
-        it, the latent stage's ``q_latent`` (1, dof)) and, with ``restarts`` or where that one
-        misses the tolerance, the restarts' that end closer than ``policy_err`` [m] (those
-        within the tolerance ahead of a joint-stage pose outside it)."""
-        if not cfg.joint_iterations:
-            return [q_latent[0]]
-        qp, err_p = self._polish(q_latent, goal, replace(cfg, restarts=0))
-        within = float(err_p[0]) <= self.tolerance_m
-        if not cfg.restarts or (within and not restarts):
-            return [qp[0]]
-        cand, cerr = self._restart_candidates(qp, goal, cfg)
+    def _restart_poses(self, q: torch.Tensor, goal: torch.Tensor, policy_err: float,
+                       cfg: RefineConfig) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The restarts' final poses (dof,) around the joint stage's ``q`` (1, dof) that end
+        closer than ``policy_err`` [m], ranked as :meth:`_restart_candidates` does: those
+        within the tolerance, then the others."""
+        cand, cerr = self._restart_candidates(q, goal, cfg)
         ranked = [(c, float(e)) for c, e in zip(cand[:, 0], cerr[:, 0], strict=True)
                   if float(e) < policy_err]
-        if within:
-            return [qp[0]] + [c for c, _ in ranked]
-        return ([c for c, e in ranked if e <= self.tolerance_m] + [qp[0]]
-                + [c for c, e in ranked if e > self.tolerance_m])
+        return ([c for c, e in ranked if e <= self.tolerance_m],
+                [c for c, e in ranked if e > self.tolerance_m])
 
     def _path(self, poses: list[torch.Tensor], q_policy: torch.Tensor, q_start: torch.Tensor,
               frames: list, steps: int, cfg: RefineConfig, goal: np.ndarray, policy_err: float
@@ -974,14 +963,20 @@ class PolicyRunner:
         path = "policy"
         if cfg is not None:
             zr, qr, _ = self._refine(q, z, goal_t, cfg)
-            # The restarts run only where the joint stage's pose misses the tolerance or no
-            # acceptable path reaches it.
+            # Final poses best first: the joint stage's, and the restarts' where it misses the
+            # tolerance (those within it go first) or where no acceptable path reaches it.
             got = None
-            for restarts in (False, True):
-                poses = self._final_poses(qr, goal_t, policy_err, cfg, restarts)
-                got = self._path(poses, q[0], qt[0], frames, steps, cfg, p, policy_err)
-                if got is not None or not cfg.restarts or not cfg.joint_iterations:
-                    break
+            if not cfg.joint_iterations:
+                got = self._path([qr[0]], q[0], qt[0], frames, steps, cfg, p, policy_err)
+            else:
+                qp, err_p = self._polish(qr, goal_t, cfg)
+                reached = float(err_p[0]) <= self.tolerance_m
+                if reached or not cfg.restarts:
+                    got = self._path([qp[0]], q[0], qt[0], frames, steps, cfg, p, policy_err)
+                if got is None and cfg.restarts:
+                    within, others = self._restart_poses(qp, goal_t, policy_err, cfg)
+                    poses = within + others if reached else within + [qp[0]] + others
+                    got = self._path(poses, q[0], qt[0], frames, steps, cfg, p, policy_err)
             if got is not None:
                 path, qb, eeb = got
                 m = len(qb)
@@ -1038,6 +1033,8 @@ class PolicyRunner:
             _, q, err = self._refine(q, z, gt, cfg)
             if cfg.joint_iterations:
                 q, err = self._polish(q, gt, cfg)
+                if cfg.restarts:
+                    q, err = self._restart(q, err, gt, cfg)
             with torch.no_grad():
                 ee = self.robot.keypoints(q)[:, self.wrist_index].to(q.dtype)
             rwall = time.perf_counter() - t1

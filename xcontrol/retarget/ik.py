@@ -98,7 +98,7 @@ class IKRetargeter:
             seeds = np.asarray(seeds, dtype=np.float64)
             if seeds.shape != (frames, self.robot.dof):
                 raise XControlError(f"seeds must be ({frames}, {self.robot.dof}), got "
-                                 f"{seeds.shape}")
+                                    f"{seeds.shape}")
         dt = self.mid.dtype
         out = np.empty((frames, self.robot.dof))
         q = np.asarray(self.robot.home, dtype=np.float64)

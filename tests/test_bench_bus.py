@@ -16,13 +16,17 @@ def test_bench_bus_measures_every_hop_kind_without_loss():
         s = r["paced_HumanPose"][kind]
         assert s["n"] == 10 and s["lost"] == 0
         assert 0 < s["p50_ms"] <= s["p99_ms"] <= s["max_ms"]
+    raw = r["paced_raw_zenoh"]
+    assert raw["n"] == 10 and raw["lost"] == 0 and 0 < raw["p50_ms"] <= raw["max_ms"]
     floor = r["paced_pipe_wake"]
     assert floor["n"] == 10 and math.isfinite(floor["p50_ms"]) and floor["p50_ms"] > 0
     text = _report(r)
-    assert "to another process" in text and "OS floor" in text
+    assert "to another process" in text and "plain zenoh-python" in text
+    assert "OS floor" in text
 
 
 def test_paced_hops_can_be_skipped():
     r = measure(count=10, seconds=0.1, paced=0)
     assert "paced_HumanPose" not in r and "paced_pipe_wake" not in r
+    assert "paced_raw_zenoh" not in r
     assert "paced hops" not in _report(r)

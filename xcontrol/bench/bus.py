@@ -13,14 +13,17 @@ same monotonic clock, so the latency is ``receive time - t_ns``. Measured:
   p50/p99/max [ms];
 * paced hops, as nodes see them: a HumanPose every 1/30 s with both ends asleep in between,
   (a) to a subscriber in this process and (b) to a probe *process* of its own (the
-  pipeline's hop probe, :func:`hop_probe`); and (c) the operating system's floor for any
-  cross-process hop: an 8-byte write to a pipe that another process is blocked reading, paced
-  the same way.
+  pipeline's hop probe, :func:`hop_probe`); (c) Zenoh's own floor for that hop: the same
+  paced puts of a payload of the same size through plain zenoh-python (a publisher with the
+  pose's QoS, a callback subscriber in a probe process; no xcontrol code on either side); and
+  (d) the operating system's floor for any cross-process hop: an 8-byte write to a pipe that
+  another process is blocked reading, paced the same way.
 
 The back-to-back latency (both sessions in one process, the next message sent as soon as the
 last arrived) is the bus's best case. Between node processes that sleep between messages each
 hop also pays for waking the receiving process and Zenoh's runtime threads in it: the paced
-cross-process figure, which (c) bounds from below.
+cross-process figure, which (c) and (d) bound from below: what (b) costs above (c) is
+xcontrol's, what (c) costs above (d) is Zenoh's.
 
 Example: ``xcontrol bench bus --json``
 """
@@ -72,7 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=_at_least_10, default=2000,
                         help="latency samples per message type (default 2000)")
     parser.add_argument("--paced", type=_non_negative, default=150,
-                        help="paced-hop samples (in process, to another process, pipe floor) "
+                        help="paced-hop samples (in process, to another process, plain "
+                             "zenoh-python, pipe floor) "
                              "at 30 Hz; 0 skips them (default 150, about 5 s each)")
     parser.add_argument("--seconds", type=_positive, default=1.0,
                         help="duration of the throughput and flood runs [s] (default 1)")
@@ -299,6 +303,71 @@ def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dic
     return {"in_process": out_local, "cross_process": out_remote}
 
 
+def _raw_probe(bus: Any, key: str, conn: Any) -> None:
+    """Child of :func:`_raw_zenoh`: a plain zenoh-python callback subscriber on ``key`` that
+    records ``rx - t_ns`` [ns], ``t_ns`` being the payload's first 8 bytes (little endian)."""
+    import zenoh
+
+    got: list[int] = []
+
+    def on_sample(sample: Any) -> None:
+        now = time.monotonic_ns()
+        got.append(now - int.from_bytes(sample.payload.to_bytes()[:8], "little"))
+
+    session = zenoh.open(bus.to_zenoh())
+    try:
+        sub = session.declare_subscriber(key, on_sample)
+        conn.send("ready")
+        conn.recv()
+        sub.undeclare()
+    finally:
+        session.close()
+    conn.send(got)
+
+
+def _raw_zenoh(tx: Any, port: int, keys: Keys, count: int, size: int) -> dict[str, float]:
+    """Zenoh's floor for a paced cross-process hop: ``size``-byte payloads stamped with
+    ``time.monotonic_ns()`` put every 1/PACED_HZ s by a plain zenoh publisher (the pose QoS)
+    on session ``tx`` to a plain callback subscriber in a probe process joining on ``port``."""
+    import multiprocessing as mp
+
+    from xcontrol.bus.qos import POSE
+    from xcontrol.testing import loopback_config
+
+    key = keys.human_pose("raw")
+    ctx = mp.get_context("spawn")
+    conn, child = ctx.Pipe()
+    probe = ctx.Process(target=_raw_probe, name="xcontrol-bench-bus-raw", daemon=True,
+                        args=(loopback_config(port, listen=False, namespace="bench"), key,
+                              child))
+    probe.start()
+    warm = count // 10
+    try:
+        if not conn.poll(60.0) or conn.recv() != "ready":
+            raise RuntimeError("the raw zenoh probe process did not start")
+        pub = tx.declare_publisher(key, **POSE.publisher_options())
+        try:
+            time.sleep(1.0)      # the probe's subscription reaches this session
+            pad = bytes(max(size - 8, 0))
+            for _ in range(count + warm):
+                pub.put(time.monotonic_ns().to_bytes(8, "little") + pad)
+                time.sleep(1.0 / PACED_HZ)
+        finally:
+            pub.undeclare()
+        conn.send("stop")
+        if not conn.poll(30.0):
+            raise RuntimeError("the raw zenoh probe process did not report")
+        got = conn.recv()
+    finally:
+        probe.join(5.0)
+        if probe.is_alive():
+            probe.kill()
+            probe.join()
+    out = _percentiles(got[warm:])
+    out["lost"] = float(count + warm - len(got))
+    return out
+
+
 def _pipe_reader(data: Any, conn: Any) -> None:
     """Child of :func:`_pipe_wake`: read 8-byte send times until a zero, report the delays."""
     got: list[int] = []
@@ -360,6 +429,8 @@ def measure(count: int, seconds: float, paced: int = 150) -> dict[str, Any]:
         result["estop_under_flood"] = _estop_under_flood(tx, rx, keys, seconds)
         if paced:
             result["paced_HumanPose"] = _paced(tx, rx, port, keys, paced)
+            result["paced_raw_zenoh"] = _raw_zenoh(
+                tx, port, keys, paced, int(result["codec"]["HumanPose"]["bytes"]))
     if paced:
         result["paced_pipe_wake"] = _pipe_wake(paced)
     return result
@@ -386,6 +457,7 @@ def _report(r: dict[str, Any]) -> str:
                      "in between [ms]:")
         for label, s in (("in this process", r["paced_HumanPose"]["in_process"]),
                          ("to another process", r["paced_HumanPose"]["cross_process"]),
+                         ("plain zenoh-python", r["paced_raw_zenoh"]),
                          ("OS floor (pipe wake)", r["paced_pipe_wake"])):
             lost = f", lost {s['lost']:.0f}" if "lost" in s else ""
             lines.append(f"  {label:20s} p50 {s['p50_ms']:.3f}  p99 {s['p99_ms']:.3f}  "

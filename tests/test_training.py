@@ -67,6 +67,34 @@ def test_training_lowers_every_loss(mask_absent):
     assert all(np.isfinite(v["limb_deg"]) for v in ev.values())
 
 
+def test_fk_omega_weighs_the_ee_term_of_the_fk_consistency_loss_only():
+    from dataclasses import replace
+
+    from xcontrol.model.latent import LatentSpaceModel
+    from xcontrol.representation.features import BODY_DIM
+
+    def first_step(fk_omega):
+        torch.manual_seed(0)
+        cfg = _cfg(1)
+        cfg = replace(cfg, loss=replace(cfg.loss, fk_omega=fk_omega))
+        robots = {n: load_robot(n) for n in cfg.robots}
+        model = LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
+                                 hidden=48, layers=3)
+        return LatentTrainer(model, robots, list(cfg.robots), cfg,
+                             HumanData(cfg.human_data, 0)).step()
+
+    rot_only, paper, tripled = first_step(0.0), first_step(None), first_step(3.0)
+    # fkc = rotation + fk_omega * EE on the same poses; None means the paper's omega (1).
+    ee = paper["fkc"] - rot_only["fkc"]
+    assert ee > 0
+    assert tripled["fkc"] == pytest.approx(rot_only["fkc"] + 3.0 * ee, rel=1e-5)
+    # The triplet loss keeps omega: the same poses give the same value.
+    assert tripled["triplet"] == pytest.approx(paper["triplet"], rel=1e-6)
+    assert LossConfig(omega=0.5).fkc_omega == 0.5 and LossConfig(fk_omega=2.0).fkc_omega == 2.0
+    with pytest.raises(ConfigError, match="loss.fk_omega"):
+        LossConfig(fk_omega=-1.0)
+
+
 def test_cosine_schedule_runs_from_lr_to_lr_final_and_is_constant_without_it():
     from xcontrol.model.latent import LatentSpaceModel
 

@@ -8,8 +8,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+
+
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--stride", type=int, default=1, help="use every N-th frame")
     r.add_argument("--max-frames", type=int, default=0, help="cap frames per motion (0 = all)")
     r.add_argument("--ik-iters", type=int, default=20, help="L-BFGS iterations per IK frame")
+    r.add_argument("--ik-omega", type=_non_negative_float, default=1.0,
+                   help="weight of the EE term in the IK objective S (default 1, the paper's "
+                        "omega); lower favours limb directions over hand position")
     r.add_argument("--threads", type=int, default=1,
                    help="torch threads (1 is fastest for per-frame inference)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
@@ -79,7 +90,8 @@ def run_retarget(args: argparse.Namespace) -> int:
         for target in targets:
             for method in methods:
                 rows.append(evaluate_pair(motion, args.source, target, method, latent,
-                                          ik_iters=args.ik_iters, segments=segments))
+                                          ik_iters=args.ik_iters, segments=segments,
+                                          ik_omega=args.ik_omega))
     results = aggregate(rows)
     if args.json:
         out = {"checkpoint": str(getattr(latent, "path", "")) if latent else None,

@@ -61,11 +61,13 @@ def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFea
 
 def evaluate_pair(motion: Motion, source: str, target: str, method: str,
                   latent: LatentRetargeter | None, ik_iters: int = 20,
-                  segments: tuple[str, ...] | None = None) -> RetargetRow:
+                  segments: tuple[str, ...] | None = None, ik_omega: float = 1.0
+                  ) -> RetargetRow:
     """One row of the table: ``motion`` from ``source`` (``human`` or a robot) to ``target``.
 
     The target's whole pose is retargeted (and, for IK, solved) over every segment both have;
-    ``segments`` (default: all of those) picks the segments the metrics average over.
+    ``segments`` (default: all of those) picks the segments the metrics average over;
+    ``ik_omega`` is the weight of the EE term in the IK objective (methods ``ik``, ``latent+ik``).
 
     Raises:
         XControlError: A requested segment is not shared by source and target.
@@ -106,9 +108,9 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
             else:
                 q[i] = latent.robot_to(source, src_q[i:i + 1], [target])[target][0]
         if method == "latent+ik":
-            q = IKRetargeter(tgt, iters=ik_iters).solve_sequence(ref, seeds=q)
+            q = IKRetargeter(tgt, omega=ik_omega, iters=ik_iters).solve_sequence(ref, seeds=q)
     else:
-        q = IKRetargeter(tgt, iters=ik_iters).solve_sequence(ref)
+        q = IKRetargeter(tgt, omega=ik_omega, iters=ik_iters).solve_sequence(ref)
     elapsed = time.perf_counter() - t0
     out = _subset(_robot_features(target, q), scored)
     ref = _subset(ref, scored)

@@ -39,12 +39,21 @@ class LossConfig:
     latent_consistency: float = 1.0  # lambda_ltc
     temporal: float = 0.1           # lambda_temp
     fk_consistency: float = 0.0     # beyond the paper: S_k(human, FK(decode(E_h(human)))); 0 = off
+    fk_omega: float | None = None   # omega of S_k in the FK-consistency loss only; None: omega.
+    #                                 Higher trades limb direction for hand position.
 
     def __post_init__(self) -> None:
         for name in ("margin", "omega", "contrastive", "reconstruction", "latent_consistency",
                      "temporal", "fk_consistency"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"loss.{name} must be >= 0, got {getattr(self, name)}")
+        if self.fk_omega is not None and not self.fk_omega >= 0:
+            raise ConfigError(f"loss.fk_omega must be >= 0 or null, got {self.fk_omega}")
+
+    @property
+    def fkc_omega(self) -> float:
+        """The omega the FK-consistency loss uses."""
+        return self.omega if self.fk_omega is None else self.fk_omega
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -192,7 +192,7 @@ class LatentTrainer:
             f_b = {s: _take(f, slice(n_t, 2 * n_t)) for s, f in f_ab.items()}
             temp.append(velocity_loss(ha_t.feats, hb.feats, f_a, f_b, dt))
             if w.fk_consistency > 0:
-                fkc.append(fk_consistency_loss(ha_t.feats, f_a, w.omega))
+                fkc.append(fk_consistency_loss(ha_t.feats, f_a, w.fkc_omega))
         losses["temp"] = torch.stack(temp).mean()
         if fkc:
             losses["fkc"] = torch.stack(fkc).mean()

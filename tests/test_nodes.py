@@ -275,6 +275,7 @@ def test_the_ik_polish_lowers_the_similarity_of_what_each_target_follows(tiny):
 
     from xcontrol.errors import ConfigError
     from xcontrol.representation.metrics import similarity
+    from xcontrol.retarget.ik import LATENT_IK_OMEGA
     from xcontrol.retarget.latent import human_motion_features
 
     base = dict(targets=("tiago_dual", "kinova_gen3"), human="op", checkpoint=tiny.latent,
@@ -293,7 +294,7 @@ def test_the_ik_polish_lowers_the_similarity_of_what_each_target_follows(tiny):
             def cost(q, robot=robot, segs=segs):
                 with torch.no_grad():
                     f = robot.features(torch.tensor(q[None], dtype=torch.float32))
-                return sum(float(similarity(feats, f, s, 1.0)[0]) for s in segs)
+                return sum(float(similarity(feats, f, s, LATENT_IK_OMEGA)[0]) for s in segs)
             assert cost(b[model]) <= cost(a[model]) + 1e-6
             lim = robot.limits
             assert np.all(b[model] >= np.asarray(lim.lower) - 1e-9)

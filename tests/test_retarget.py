@@ -99,6 +99,27 @@ def test_latent_seeded_ik_never_ends_worse_than_its_seeds():
         ik.solve_sequence(feats, seeds=seeds[:3])
 
 
+def test_ik_omega_trades_hand_position_for_limb_direction():
+    """The EE weight moves the optimum along the trade-off: from the same starts, a higher omega
+    ends with the hand closer and the limbs further from the human's (tiago_dual's arm has other
+    proportions than a human's, so both cannot match at once)."""
+    robot = load_robot("tiago_dual", dtype=torch.float64)
+    motion = reaching_motion(1, fps=10.0, seed=2).slice(0, 4)
+    _, feats = human_motion_features(motion.keypoints, motion.names, ("RA",))
+    feats = {"RA": feats["RA"]}
+    seeds = np.repeat(np.asarray(robot.home)[None], motion.frames, 0)
+    out = {}
+    for omega in (0.1, 3.0):
+        q = IKRetargeter(robot, omega=omega, iters_first=60, iters=30).solve_sequence(
+            feats, seeds=seeds)
+        with torch.no_grad():
+            fit = robot.features(torch.tensor(q))
+        out[omega] = (metrics.nds(feats, fit, ("RA",)), metrics.limb_angle_deg(feats, fit,
+                                                                               ("RA",)))
+    assert out[3.0][0] < out[0.1][0]      # hand closer
+    assert out[3.0][1] > out[0.1][1]      # limbs further
+
+
 def test_ik_from_a_single_arm_source_leaves_the_other_segments_at_their_start():
     """kinova_gen3 -> tiago_dual: only RA is constrained; LA stays where the optimization
     started (home), and RA still moves towards the source."""

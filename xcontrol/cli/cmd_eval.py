@@ -36,9 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--stride", type=int, default=1, help="use every N-th frame")
     r.add_argument("--max-frames", type=int, default=0, help="cap frames per motion (0 = all)")
     r.add_argument("--ik-iters", type=int, default=20, help="L-BFGS iterations per IK frame")
-    r.add_argument("--ik-omega", type=_non_negative_float, default=1.0,
-                   help="weight of the EE term in the IK objective S (default 1, the paper's "
-                        "omega); lower favours limb directions over hand position")
+    r.add_argument("--ik-omega", type=_non_negative_float, default=None,
+                   help="weight of the EE term in the IK objective S (default: the paper's 1 "
+                        "for ik, 0.5 for latent+ik); lower favours limb directions over hand "
+                        "position")
     r.add_argument("--threads", type=int, default=1,
                    help="torch threads (1 is fastest for per-frame inference)")
     r.add_argument("--json", action="store_true", help="print one JSON object")

@@ -21,7 +21,7 @@ from xcontrol.human.motion import Motion
 from xcontrol.representation import metrics
 from xcontrol.representation.features import SegmentFeatures
 from xcontrol.retarget import METHODS
-from xcontrol.retarget.ik import IKRetargeter
+from xcontrol.retarget.ik import LATENT_IK_OMEGA, IKRetargeter
 from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
 from xcontrol.robots.catalog import load_robot
 
@@ -61,13 +61,14 @@ def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFea
 
 def evaluate_pair(motion: Motion, source: str, target: str, method: str,
                   latent: LatentRetargeter | None, ik_iters: int = 20,
-                  segments: tuple[str, ...] | None = None, ik_omega: float = 1.0
+                  segments: tuple[str, ...] | None = None, ik_omega: float | None = None
                   ) -> RetargetRow:
     """One row of the table: ``motion`` from ``source`` (``human`` or a robot) to ``target``.
 
     The target's whole pose is retargeted (and, for IK, solved) over every segment both have;
     ``segments`` (default: all of those) picks the segments the metrics average over;
-    ``ik_omega`` is the weight of the EE term in the IK objective (methods ``ik``, ``latent+ik``).
+    ``ik_omega`` is the weight of the EE term in the IK objective (default: the paper's 1 for
+    ``ik``, :data:`~xcontrol.retarget.ik.LATENT_IK_OMEGA` for ``latent+ik``).
 
     Raises:
         XControlError: A requested segment is not shared by source and target.
@@ -108,9 +109,11 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
             else:
                 q[i] = latent.robot_to(source, src_q[i:i + 1], [target])[target][0]
         if method == "latent+ik":
-            q = IKRetargeter(tgt, omega=ik_omega, iters=ik_iters).solve_sequence(ref, seeds=q)
+            omega = LATENT_IK_OMEGA if ik_omega is None else ik_omega
+            q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref, seeds=q)
     else:
-        q = IKRetargeter(tgt, omega=ik_omega, iters=ik_iters).solve_sequence(ref)
+        omega = 1.0 if ik_omega is None else ik_omega
+        q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref)
     elapsed = time.perf_counter() - t0
     out = _subset(_robot_features(target, q), scored)
     ref = _subset(ref, scored)

@@ -297,11 +297,12 @@ class RetargetPlan:
         self.ik: dict[str, Any] = {}
         self.last: dict[str, np.ndarray] = {}
         if cfg.ik_iterations:
-            from xcontrol.retarget.ik import IKRetargeter
+            from xcontrol.retarget.ik import LATENT_IK_OMEGA, IKRetargeter
 
             for t in self.targets:
                 model64 = load_robot(cfg.profiles.get(t, t), dtype=torch.float64)
-                self.ik[t] = IKRetargeter(model64, iters=cfg.ik_iterations)
+                self.ik[t] = IKRetargeter(model64, omega=LATENT_IK_OMEGA,
+                                          iters=cfg.ik_iterations)
         if cfg.robot is not None:
             src = self.models[cfg.robot]
             self.src_names = src.joint_names

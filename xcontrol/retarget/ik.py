@@ -8,7 +8,12 @@ quality and speed reference for the latent model.
 With ``seeds`` (method ``latent+ik``, ours) every frame also starts from a given pose, the latent
 model's retargeting of that frame: the latent model picks the basin (a warm start from the last
 frame can stay in a poor local minimum for the rest of a clip), the optimization polishes within
-it, and the lower S of the two candidates wins.
+it, and the lower S of the two candidates wins. The polish weighs the EE term by
+:data:`LATENT_IK_OMEGA`, not the paper's 1: S's rotation term ``1 - <q_A, q_B>^2`` is
+quadratic in a small angle while the EE term is linear in the distance, so at omega = 1 the
+optimum buys hand position with limb direction (on the held-out clips, human -> tiago_dual right
+arm: 11.3 deg / NDS 0.022 at omega 1, 8.2 deg / NDS 0.043 at 0.5, 6.2 deg / NDS 0.058 at 0.3;
+README, "Retargeting methods").
 """
 
 from __future__ import annotations
@@ -20,6 +25,10 @@ from xcontrol.errors import XControlError
 from xcontrol.representation.features import SegmentFeatures
 from xcontrol.representation.metrics import similarity
 from xcontrol.robots.model import RobotModel
+
+
+#: The EE weight of the ``latent+ik`` polish (the IK baseline keeps the paper's omega = 1).
+LATENT_IK_OMEGA = 0.5
 
 
 class IKRetargeter:

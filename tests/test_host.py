@@ -420,6 +420,19 @@ def test_dropped_states_disconnect_and_recover() -> None:
     assert c["disconnects"] == 1 and c["state_dropped"] == 110
 
 
+def test_last_reading_is_the_state_the_host_took_fresh_or_not() -> None:
+    rig = Rig()
+    assert rig.host.last_reading is None
+    rig.tick(5, q=np.full(7, 0.2))
+    first = rig.host.last_reading
+    assert first is rig.driver._last_state and first.seq == 5    # one read per tick
+    rig.driver.inject_drop(3)
+    rig.tick(3, q=np.full(7, 0.2))
+    assert rig.host.last_reading is first                         # the repeated, stale reading
+    rig.tick(1, q=np.full(7, 0.2))
+    assert rig.host.last_reading.seq == 6
+
+
 def test_frozen_state_while_moving_faults() -> None:
     rig = Rig(max_tracking_error=0.05)
     rig.tick(50, q=np.full(7, 1.0))

@@ -59,7 +59,7 @@ from xcontrol.control.safety import (
 )
 from xcontrol.control.smoothing import Outcome, Smoother
 from xcontrol.control.timing import Clock, CycleTimer, MonotonicClock, RateLimiter
-from xcontrol.control.types import AppliedCommand, HostStatus, JointTarget
+from xcontrol.control.types import AppliedCommand, HostStatus, JointState, JointTarget
 from xcontrol.control.validation import REJECT_REASONS, check_target
 from xcontrol.errors import ConfigError, DriverError, DriverNotConnected, SafetyViolation
 from xcontrol.robots.limits import JointLimits
@@ -143,6 +143,11 @@ class DriverHost:
         on_applied: Called with every applied command.
         on_status: Called with ``(status, detail)`` whenever the status changes.
         timer_clock: The clock measuring loop cost (default: the real monotonic clock).
+
+    Attributes:
+        last_reading: The driver's last ``read_state()`` as the host took it (``None`` before
+            the first, or after a read error), fresh or not: what a node republishes, since a
+            second read could advance the backend behind the host's back.
     """
 
     def __init__(self, driver: Driver, limits: JointLimits, config: HostConfig | None = None,
@@ -195,6 +200,7 @@ class DriverHost:
         self._q_meas = np.zeros(n)
         self._err = np.zeros(n)
         self._have_state = False
+        self.last_reading: JointState | None = None
         self._need_fresh = False
         self._state_seq: int | None = None
         self._state_s = self.clock.now()
@@ -400,6 +406,7 @@ class DriverHost:
         except DriverError:
             st = None
             self.events["read_errors"] += 1
+        self.last_reading = st
         fresh = False
         if st is not None:
             if st.fault:

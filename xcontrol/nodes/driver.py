@@ -273,25 +273,6 @@ class DriverNodeSummary:
     final_status: str = ""
 
 
-class _StateTap:
-    """Keeps the last reading the host took, so the node publishes what the host saw.
-
-    It replaces the driver instance's ``read_state`` with a wrapper; a second read would
-    advance the backend (a new frame, a simulation step) behind the host's back.
-    """
-
-    def __init__(self, driver: Driver) -> None:
-        self.last: Any = None
-        inner = driver.read_state
-
-        def read_state() -> Any:
-            state = inner()
-            self.last = state
-            return state
-
-        driver.read_state = read_state  # type: ignore[method-assign]
-
-
 def _in_order(q: np.ndarray, given: tuple[str, ...] | None,
               names: tuple[str, ...]) -> np.ndarray:
     """Positions ``q`` named ``given`` in the robot's joint order (as given when unnamed or
@@ -428,7 +409,6 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
 
     host, drv = build_host(cfg, clock=clock, driver=driver, on_applied=on_applied,
                            on_status=on_status)
-    tap = _StateTap(drv)
     names = host.names
     expected_hash = joint_names_hash(names)
     gate = SequenceGate()
@@ -575,8 +555,8 @@ def run(cfg: DriverNodeConfig, session: zenoh.Session, stop: threading.Event, *,
                         names_hash=expected_hash))
                     count(f"pub/{rel['applied']}")
                     next_applied = now + applied_period
-            if tap.last is not None and state_due.due(now):
-                st = tap.last
+            if host.last_reading is not None and state_due.due(now):
+                st = host.last_reading
                 dq = st.dq if st.dq is not None else np.zeros_like(st.q)
                 state_pub.put(msgs.JointState(robot=robot, positions=st.q, velocities=dq,
                                               joint_names=names))

@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from xcontrol.errors import GoalError
+from xcontrol.representation.skeleton import ARM_BY_SIDE as ARMS  # arm names in goal files
 from xcontrol.representation.skeleton import ARM_SEGMENTS
 
 if TYPE_CHECKING:
@@ -57,8 +58,6 @@ if TYPE_CHECKING:
 
 #: Gripper actions and the command value they set.
 GRIPPER_ACTIONS: dict[str, float] = {"open": 0.0, "close": 1.0}
-#: Arm names in goal files.
-ARMS: dict[str, str] = {"right": "RA", "left": "LA"}
 ON_FAILURE: tuple[str, ...] = ("stop", "continue")
 _REACH_KEYS = ("reach", "frame", "horizon", "arm", "hold", "tolerance")
 _GRIPPER_KEYS = ("gripper", "arm", "hold")

@@ -76,14 +76,12 @@ from xcontrol.human.synthetic import minimum_jerk
 from xcontrol.model.latent import LatentSpaceModel
 from xcontrol.model.mlp import fused_steps, run_fused
 from xcontrol.model.policy import CVAEPolicy
-from xcontrol.representation.skeleton import ARM_KEYPOINTS, ARM_SEGMENTS
+from xcontrol.representation.skeleton import ARM_BY_SIDE, ARM_KEYPOINTS, ARM_SEGMENTS
 from xcontrol.robots.model import RobotModel
 from xcontrol.robots.urdf import rpy_matrix
 
 log = logging.getLogger(__name__)
 
-#: CLI / goal-file arm names and the latent segments they stand for.
-ARM_NAMES: dict[str, str] = {"right": "RA", "left": "LA"}
 #: The code appended to the intention when one policy serves both arms.
 ARM_CODE: dict[str, float] = {"LA": -1.0, "RA": 1.0}
 #: The frames every robot has; any other frame needs a resolver.
@@ -106,8 +104,8 @@ def arm_segment(arm: str) -> str:
         GoalError: Not an arm name.
     """
     if isinstance(arm, str):
-        if arm in ARM_NAMES:
-            return ARM_NAMES[arm]
+        if arm in ARM_BY_SIDE:
+            return ARM_BY_SIDE[arm]
         if arm in ARM_SEGMENTS:
             return arm
     raise GoalError(f"unknown arm {arm!r}; valid: right, left (or RA, LA)")

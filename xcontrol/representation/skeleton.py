@@ -35,6 +35,8 @@ KEYPOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(KEYPOINTS)}
 #: Segment names, in the fixed order of the latent subspaces.
 SEGMENTS: tuple[str, ...] = ("LA", "RA", "TK", "LL", "RL")
 ARM_SEGMENTS: tuple[str, ...] = ("LA", "RA")
+#: The arm names users write (CLI, goal files) and the segments they stand for.
+ARM_BY_SIDE: dict[str, str] = {"right": "RA", "left": "LA"}
 
 
 @dataclass(frozen=True)

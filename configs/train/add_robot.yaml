@@ -19,6 +19,7 @@ loss:
   reconstruction: 5.0
   temporal: 0.1
   fk_consistency: 15.0
+  fk_omega: 3.0
 human_data:
   synthetic: true
 eval:

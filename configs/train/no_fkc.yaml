@@ -2,11 +2,11 @@
 #
 #   xcontrol train --config configs/train/no_fkc.yaml --out runs/latent_no_fkc.pt
 robots: [tiago_dual, kinova_gen3, g1, jvrc]
-steps: 5000
+steps: 7000
 seed: 0
 lr: 1.0e-3
 lr_final: 1.0e-4   # cosine decay to this at the last step (ours; the paper keeps 1e-3)
-threads: 1      # one thread: two oversubscribe a shared 2-core CPU, and it lets two runs share it
+threads: 2      # both cores: 7000 steps took 37 min alone on this 2-core CPU
 checkpoint_every: 500
 batch:
   human: 512        # human poses per step (synthetic generator)
@@ -21,9 +21,11 @@ loss:
   latent_consistency: 1.0
   temporal: 0.1
   fk_consistency: 0.0
+  fk_omega: 3.0   # as in default.yaml (no effect without the loss)
 model:
   coupled: false
   mask_absent: true   # a robot's decoder reads zeros in the subspaces of segments it lacks (ours)
+  embed_layers: 2     # E_r / D_r with one hidden layer of 256 (ours; see model/latent.py)
 human_data:
   synthetic: true
 eval:

@@ -17,8 +17,9 @@ output goes through tanh and is scaled into the joint limits. The Tanh on E_r pu
 embedding in the same [-1, 1]^1024 space that D_X writes and E_X reads in the latent-consistency
 loss E_X(D_X(E_h(x))); without it Linear(dof, 1024) followed by E_X's first Linear(1024, 256)
 would collapse into one linear map and the 1024-D space would carry nothing. ``embed_layers=2``
-gives each of E_r and D_r one hidden layer of ``embed_hidden`` units (ELU) instead, for more
-capacity when a robot is added with a frozen core.
+gives each of E_r and D_r one hidden layer of ``embed_hidden`` units (ELU) instead: a robot's
+own share of the capacity, which is all a robot added to a frozen core gets to learn with. The
+shipped default uses 2 (measured in the README, "Default models").
 
 Decoded joints are always inside the robot's limits: the limits are rounded *inward* to float32
 once (so a float32 joint inside them is inside the float64 profile limits too), the decoder's

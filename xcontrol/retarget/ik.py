@@ -12,8 +12,8 @@ it, and the lower S of the two candidates wins. The polish weighs the EE term by
 :data:`LATENT_IK_OMEGA`, not the paper's 1: S's rotation term ``1 - <q_A, q_B>^2`` is
 quadratic in a small angle while the EE term is linear in the distance, so at omega = 1 the
 optimum buys hand position with limb direction (on the held-out clips, human -> tiago_dual right
-arm: 11.3 deg / NDS 0.022 at omega 1, 8.2 deg / NDS 0.043 at 0.5, 6.2 deg / NDS 0.058 at 0.3;
-README, "Retargeting methods").
+arm with the shipped model: 11.6 deg / NDS 0.020 at omega 1, 8.3 deg / NDS 0.043 at 0.5; README,
+"What you can run").
 """
 
 from __future__ import annotations

@@ -31,11 +31,13 @@ Example: ``xcontrol bench bus --json``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import threading
 import time
 import timeit
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # The CLI imports every bench module; zenoh and numpy load in run().
@@ -257,6 +259,44 @@ def hop_probe(bus: Any, keys: dict[str, str], conn: Any) -> None:
 PACED_HZ = 30.0
 
 
+@contextlib.contextmanager
+def _child(target: Any, args: tuple, name: str) -> Iterator[Any]:
+    """A spawned daemon process ``target(*args, conn)``; yields this end of ``conn`` and joins
+    (or kills) the process on the way out."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    conn, child = ctx.Pipe()
+    proc = ctx.Process(target=target, name=name, daemon=True, args=(*args, child))
+    proc.start()
+    try:
+        yield conn
+    finally:
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+
+
+def _expect(conn: Any, timeout_s: float, what: str, ready: bool = False) -> Any:
+    """The next message on ``conn`` (``"ready"`` when ``ready``), or RuntimeError naming
+    ``what`` after ``timeout_s`` [s]."""
+    if not conn.poll(timeout_s):
+        raise RuntimeError(f"the {what} process did not {'start' if ready else 'report'}")
+    got = conn.recv()
+    if ready and got != "ready":
+        raise RuntimeError(f"the {what} process did not start")
+    return got
+
+
+def _lost(samples: list[int], sent: int, warm: int) -> dict[str, float]:
+    """Percentiles of ``samples`` [ns] after the first ``warm``, and how many of ``sent`` never
+    arrived."""
+    out = _percentiles(samples[warm:])
+    out["lost"] = float(sent - len(samples))
+    return out
+
+
 def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dict[str, float]]:
     """HumanPose hops every 1/PACED_HZ s: to ``rx`` in this process and to a probe process
     joining the sessions on ``port``, both recording every message."""
@@ -269,15 +309,9 @@ def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dic
     key = keys.human_pose("paced")
     warm = count // 10
     local: list[int] = []
-    ctx = mp.get_context("spawn")
-    conn, child = ctx.Pipe()
-    probe = ctx.Process(target=hop_probe, name="xcontrol-bench-bus-probe", daemon=True,
-                        args=(loopback_config(port, listen=False, namespace="bench"),
-                              {"pose": key}, child))
-    probe.start()
-    try:
-        if not conn.poll(60.0) or conn.recv() != "ready":
-            raise RuntimeError("the bus probe process did not start")
+    bus = loopback_config(port, listen=False, namespace="bench")
+    with _child(hop_probe, (bus, {"pose": key}), "xcontrol-bench-bus-probe") as conn:
+        _expect(conn, 60.0, "bus probe", ready=True)
         msg = _pose()
         with Subscriber(rx, key, type(msg),
                         lambda m: local.append(time.monotonic_ns() - m.t_ns)), \
@@ -288,19 +322,9 @@ def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dic
                 pub.put(msg)
                 time.sleep(1.0 / PACED_HZ)
         conn.send("stop")
-        if not conn.poll(30.0):
-            raise RuntimeError("the bus probe process did not report")
-        remote = conn.recv()["pose"]
-    finally:
-        probe.join(5.0)
-        if probe.is_alive():
-            probe.kill()
-            probe.join()
-    out_local = _percentiles(local[warm:])
-    out_local["lost"] = float(count + warm - len(local))
-    out_remote = _percentiles(remote[warm:])
-    out_remote["lost"] = float(count + warm - len(remote))
-    return {"in_process": out_local, "cross_process": out_remote}
+        remote = _expect(conn, 30.0, "bus probe")["pose"]
+    return {"in_process": _lost(local, count + warm, warm),
+            "cross_process": _lost(remote, count + warm, warm)}
 
 
 def _raw_probe(bus: Any, key: str, conn: Any) -> None:
@@ -329,22 +353,14 @@ def _raw_zenoh(tx: Any, port: int, keys: Keys, count: int, size: int) -> dict[st
     """Zenoh's floor for a paced cross-process hop: ``size``-byte payloads stamped with
     ``time.monotonic_ns()`` put every 1/PACED_HZ s by a plain zenoh publisher (the pose QoS)
     on session ``tx`` to a plain callback subscriber in a probe process joining on ``port``."""
-    import multiprocessing as mp
-
     from xcontrol.bus.qos import POSE
     from xcontrol.testing import loopback_config
 
     key = keys.human_pose("raw")
-    ctx = mp.get_context("spawn")
-    conn, child = ctx.Pipe()
-    probe = ctx.Process(target=_raw_probe, name="xcontrol-bench-bus-raw", daemon=True,
-                        args=(loopback_config(port, listen=False, namespace="bench"), key,
-                              child))
-    probe.start()
     warm = count // 10
-    try:
-        if not conn.poll(60.0) or conn.recv() != "ready":
-            raise RuntimeError("the raw zenoh probe process did not start")
+    bus = loopback_config(port, listen=False, namespace="bench")
+    with _child(_raw_probe, (bus, key), "xcontrol-bench-bus-raw") as conn:
+        _expect(conn, 60.0, "raw zenoh probe", ready=True)
         pub = tx.declare_publisher(key, **POSE.publisher_options())
         try:
             time.sleep(1.0)      # the probe's subscription reaches this session
@@ -355,17 +371,8 @@ def _raw_zenoh(tx: Any, port: int, keys: Keys, count: int, size: int) -> dict[st
         finally:
             pub.undeclare()
         conn.send("stop")
-        if not conn.poll(30.0):
-            raise RuntimeError("the raw zenoh probe process did not report")
-        got = conn.recv()
-    finally:
-        probe.join(5.0)
-        if probe.is_alive():
-            probe.kill()
-            probe.join()
-    out = _percentiles(got[warm:])
-    out["lost"] = float(count + warm - len(got))
-    return out
+        got = _expect(conn, 30.0, "raw zenoh probe")
+    return _lost(got, count + warm, warm)
 
 
 def _pipe_reader(data: Any, conn: Any) -> None:
@@ -387,25 +394,15 @@ def _pipe_wake(count: int) -> dict[str, float]:
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
-    conn, child = ctx.Pipe()
     data_r, data_w = ctx.Pipe(duplex=False)
-    reader = ctx.Process(target=_pipe_reader, args=(data_r, child), daemon=True)
-    reader.start()
-    try:
+    with _child(_pipe_reader, (data_r,), "xcontrol-bench-bus-pipe") as conn:
         time.sleep(0.3)
         warm = count // 10
         for _ in range(count + warm):
             data_w.send_bytes(time.monotonic_ns().to_bytes(8, "little"))
             time.sleep(1.0 / PACED_HZ)
         data_w.send_bytes((0).to_bytes(8, "little"))
-        if not conn.poll(30.0):
-            raise RuntimeError("the pipe reader process did not report")
-        got = conn.recv()
-    finally:
-        reader.join(5.0)
-        if reader.is_alive():
-            reader.kill()
-            reader.join()
+        got = _expect(conn, 30.0, "pipe reader")
     return _percentiles(got[warm:])
 
 

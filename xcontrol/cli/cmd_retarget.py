@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
     from xcontrol.errors import XControlError
     from xcontrol.human.io import load_motion
-    from xcontrol.retarget.ik import LATENT_IK_OMEGA, IKRetargeter
+    from xcontrol.retarget.ik import IKRetargeter, method_omega
     from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
     from xcontrol.retarget.trajectory import JointTrajectory
     from xcontrol.robots.catalog import load_robot
@@ -52,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
             robot = load_robot(args.target, dtype=torch.float64)
             _, feats = human_motion_features(motion.keypoints, motion.names,
                                              robot.segment_names, motion.source)
-            omega = 1.0 if seeds is None else LATENT_IK_OMEGA
-            q = IKRetargeter(robot, omega=omega).solve_sequence(feats, seeds=seeds)
+            q = IKRetargeter(robot, omega=method_omega(args.method)).solve_sequence(
+                feats, seeds=seeds)
             traj = JointTrajectory(robot=args.target, joint_names=robot.joint_names,
                                    t=motion.timestamps, q=q, source=motion.source,
                                    method=args.method)

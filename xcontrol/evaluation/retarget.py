@@ -21,7 +21,7 @@ from xcontrol.human.motion import Motion
 from xcontrol.representation import metrics
 from xcontrol.representation.features import SegmentFeatures
 from xcontrol.retarget import METHODS
-from xcontrol.retarget.ik import LATENT_IK_OMEGA, IKRetargeter
+from xcontrol.retarget.ik import IKRetargeter, method_omega
 from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
 from xcontrol.robots.catalog import load_robot
 
@@ -67,8 +67,8 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
 
     The target's whole pose is retargeted (and, for IK, solved) over every segment both have;
     ``segments`` (default: all of those) picks the segments the metrics average over;
-    ``ik_omega`` is the weight of the EE term in the IK objective (default: the paper's 1 for
-    ``ik``, :data:`~xcontrol.retarget.ik.LATENT_IK_OMEGA` for ``latent+ik``).
+    ``ik_omega`` is the weight of the EE term in the IK objective (default:
+    :func:`~xcontrol.retarget.ik.method_omega`).
 
     Raises:
         XControlError: A requested segment is not shared by source and target.
@@ -95,6 +95,7 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
         raise XControlError(f"--segments: {source} and {target} do not share segment(s) "
                             f"{', '.join(unknown)}; they share {', '.join(ref)}")
     frames = motion.frames
+    omega = method_omega(method) if ik_omega is None else ik_omega
     t0 = time.perf_counter()
     if method not in METHODS:
         raise XControlError(f"unknown method {method!r}; use {', '.join(METHODS)}")
@@ -109,10 +110,8 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
             else:
                 q[i] = latent.robot_to(source, src_q[i:i + 1], [target])[target][0]
         if method == "latent+ik":
-            omega = LATENT_IK_OMEGA if ik_omega is None else ik_omega
             q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref, seeds=q)
     else:
-        omega = 1.0 if ik_omega is None else ik_omega
         q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref)
     elapsed = time.perf_counter() - t0
     out = _subset(_robot_features(target, q), scored)

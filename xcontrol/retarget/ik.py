@@ -31,6 +31,12 @@ from xcontrol.robots.model import RobotModel
 LATENT_IK_OMEGA = 0.5
 
 
+def method_omega(method: str) -> float:
+    """The EE weight of a method's IK objective: :data:`LATENT_IK_OMEGA` for ``latent+ik``,
+    the paper's 1 for the ``ik`` baseline."""
+    return LATENT_IK_OMEGA if method == "latent+ik" else 1.0
+
+
 class IKRetargeter:
     """Per-frame optimization of S_k for one robot.
 

@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from xcontrol.errors import RobotModelError
 from xcontrol.model.mlp import ACT_ELU, ACT_NONE, MLP, FusedStep, fused_steps, run_fused
@@ -659,34 +660,50 @@ def _mlp_steps(mlp: MLP) -> list[FusedStep]:
         raise RobotModelError(f"Retargeter: {e}") from e
 
 
-def _fuse_heads(heads: Sequence[MLP], groups: Sequence[int] | None = None, n_groups: int = 1
-                ) -> list[tuple[torch.Tensor, torch.Tensor, int]]:
-    """Fuse parallel MLPs into one MLP with a wider output.
+def _stack_heads(heads: Sequence[MLP]) -> tuple[list[tuple[torch.Tensor, torch.Tensor, int]],
+                                                  torch.Tensor]:
+    """Stack parallel MLPs of equal depth and hidden width for one batched product per layer.
 
-    The input is ``n_groups`` blocks of the heads' input width side by side; head ``i`` reads
-    block ``groups[i]`` (all block 0 when ``groups`` is None). Layer 0 stacks the heads'
-    weights row-wise, each in its block's columns; deeper layers are block diagonal. The last
-    layer has no activation (the caller applies tanh and scaling).
+    Layer ``i`` becomes ``(W, b, act)`` with ``W`` of shape ``(H, in_i, out_i)`` (transposed,
+    for ``torch.baddbmm``) and ``b`` of shape ``(H, 1, out_i)``. Heads with fewer outputs than
+    the widest are zero-padded at the last layer; the returned ``(sum(out),)`` index picks each
+    head's real columns from the flattened ``(B, H * max_out)`` result. The last layer has no
+    activation (the caller applies tanh and scaling).
     """
     per_head = [h.linears() for h in heads]
-    groups = [0] * len(heads) if groups is None else list(groups)
+    if len({len(lins) for lins in per_head}) != 1:
+        raise RobotModelError("Retargeter: target embeddings differ in depth")
     steps = []
-    for i in range(len(per_head[0])):
-        ws = [lins[i].weight.detach() for lins in per_head]
-        bs = [lins[i].bias.detach() for lins in per_head]
-        if i == 0:
-            width = ws[0].shape[1]
-            placed = []
-            for w_h, g in zip(ws, groups):
-                wide = w_h.new_zeros(w_h.shape[0], n_groups * width)
-                wide[:, g * width:(g + 1) * width] = w_h
-                placed.append(wide)
-            w = torch.cat(placed, dim=0)
-        else:
-            w = torch.block_diag(*ws)
-        last = i == len(per_head[0]) - 1
-        steps.append((w.clone(), torch.cat(bs).clone(), ACT_NONE if last else ACT_ELU))
-    return steps
+    n_layers = len(per_head[0])
+    width = max(lins[-1].out_features for lins in per_head)
+    for i in range(n_layers):
+        last = i == n_layers - 1
+        ws, bs = [], []
+        for lins in per_head:
+            w, b = lins[i].weight.detach(), lins[i].bias.detach()
+            if last and w.shape[0] < width:
+                pad = width - w.shape[0]
+                w = torch.cat([w, w.new_zeros(pad, w.shape[1])])
+                b = torch.cat([b, b.new_zeros(pad)])
+            ws.append(w.t())
+            bs.append(b[None])
+        if len({w.shape for w in ws}) != 1:
+            raise RobotModelError("Retargeter: target embeddings differ in hidden width")
+        steps.append((torch.stack(ws).contiguous(), torch.stack(bs).contiguous(),
+                      ACT_NONE if last else ACT_ELU))
+    pick = torch.cat([h * width + torch.arange(lins[-1].out_features)
+                      for h, lins in enumerate(per_head)])
+    return steps, pick
+
+
+def _run_stacked(h: torch.Tensor, steps: list[tuple[torch.Tensor, torch.Tensor, int]]
+                 ) -> torch.Tensor:
+    """Apply :func:`_stack_heads` layers to ``h`` (H, B, in) -> (H, B, out)."""
+    for w, b, act in steps:
+        h = torch.baddbmm(b, h, w)
+        if act == ACT_ELU:
+            h = F.elu(h)
+    return h
 
 
 class Retargeter(nn.Module):
@@ -694,8 +711,9 @@ class Retargeter(nn.Module):
 
     Built by :meth:`LatentSpaceModel.export_inference`. One call runs the source encoder once,
     D_X once (on one row per decoder mask group of the targets, see
-    :meth:`LatentSpaceModel.decoder_groups`) and all target D_r heads as one fused matrix
-    product per layer, with no dict look-ups and no shape checks (callers pass
+    :meth:`LatentSpaceModel.decoder_groups`) and all target D_r heads as one batched matrix
+    product per layer (each head reads its own group's embedding), with no dict look-ups and
+    no shape checks (callers pass
     ``(B, in_dim)`` float tensors of the model's dtype). Call it under
     ``torch.inference_mode()``. Per-robot joints are ``out[:, retargeter.slices[name]]`` or
     ``retargeter.split(out)``.
@@ -712,10 +730,12 @@ class Retargeter(nn.Module):
     def __init__(self, source: str, targets: Sequence[str], dofs: Sequence[int], in_dim: int,
                  encoder: list[tuple[torch.Tensor, torch.Tensor, int]],
                  decoder: list[tuple[torch.Tensor, torch.Tensor, int]],
+                 heads: list[tuple[torch.Tensor, torch.Tensor, int]],
+                 head_group: torch.Tensor, head_pick: torch.Tensor,
                  src_mid: torch.Tensor | None, src_half: torch.Tensor | None,
                  mid: torch.Tensor, half: torch.Tensor, lower: torch.Tensor,
                  upper: torch.Tensor, masks: torch.Tensor | None = None,
-                 n_dx: int = 0, src_keep: torch.Tensor | None = None,
+                 src_keep: torch.Tensor | None = None,
                  src_fill: torch.Tensor | None = None) -> None:
         super().__init__()
         self.source = source
@@ -726,9 +746,9 @@ class Retargeter(nn.Module):
         offsets = np.cumsum((0,) + self.dofs)
         self.slices = {n: slice(int(a), int(b))
                        for n, a, b in zip(self.targets, offsets[:-1], offsets[1:])}
-        self._enc_acts = [a for _, _, a in encoder]
-        self._dec_acts = [a for _, _, a in decoder]
-        for prefix, steps in (("enc", encoder), ("dec", decoder)):
+        self._acts = {"enc": [a for _, _, a in encoder], "dec": [a for _, _, a in decoder],
+                      "head": [a for _, _, a in heads]}
+        for prefix, steps in (("enc", encoder), ("dec", decoder), ("head", heads)):
             for i, (w, b, _) in enumerate(steps):
                 self.register_buffer(f"{prefix}_w{i}", w)
                 self.register_buffer(f"{prefix}_b{i}", b)
@@ -741,7 +761,9 @@ class Retargeter(nn.Module):
         self.register_buffer("q_upper", upper)
         #: (G, latent_dim) decoder masks, one per group; G = 1 and no mask when None.
         self.n_groups = 1 if masks is None else int(masks.shape[0])
-        self._n_dx = int(n_dx)
+        #: (H,) the decoder group each target head reads; (out_dim,) its real output columns.
+        self.register_buffer("head_group", head_group)
+        self.register_buffer("head_pick", head_pick)
         #: A robot source's kept subspaces (1) and the fill of the others, both (latent_dim,).
         self.has_fill = src_keep is not None
         self.register_buffer("src_keep", src_keep if src_keep is not None else torch.ones(0))
@@ -751,10 +773,9 @@ class Retargeter(nn.Module):
 
     def _refresh(self) -> None:
         # Plain lists of the layer tensors: the hot loop avoids Module.__getattr__ look-ups.
-        self._enc = [(getattr(self, f"enc_w{i}"), getattr(self, f"enc_b{i}"), a)
-                     for i, a in enumerate(self._enc_acts)]
-        self._dec = [(getattr(self, f"dec_w{i}"), getattr(self, f"dec_b{i}"), a)
-                     for i, a in enumerate(self._dec_acts)]
+        self._enc, self._dec, self._heads = (
+            [(getattr(self, f"{p}_w{i}"), getattr(self, f"{p}_b{i}"), a)
+             for i, a in enumerate(self._acts[p])] for p in ("enc", "dec", "head"))
 
     def _apply(self, fn: Any, recurse: bool = True) -> Retargeter:
         # .to() / .double() replace the buffers; re-point the lists at the new tensors.
@@ -785,9 +806,8 @@ class Retargeter(nn.Module):
         if len(groups) > 1 or groups[0][0] is not None:
             # A group without a mask holds robots with every segment: all ones.
             masks = torch.stack([model.subspace_mask(names[0]) for _, names in groups])
-        dx = _mlp_steps(model.cross_decoder)
-        decoder = dx + _fuse_heads(
-            [e.decoder for e in embs], [group_of[n] for n in targets], len(groups))
+        heads, pick = _stack_heads([e.decoder for e in embs])
+        head_group = torch.tensor([group_of[n] for n in targets], dtype=torch.long)
 
         def cat(attr: str) -> torch.Tensor:
             return torch.cat([getattr(e, attr) for e in embs]).clone()
@@ -796,9 +816,10 @@ class Retargeter(nn.Module):
         if source != "human" and fill is not None and not model.coupled:
             keep = model.subspace_mask(source)
             part = (fill.detach().to(keep.dtype) * (1.0 - keep)).clone()
-        return cls(source, targets, [e.spec.dof for e in embs], in_dim, encoder, decoder,
-                   src_mid, src_half, cat("q_mid"), cat("q_half"), cat("q_lower"),
-                   cat("q_upper"), masks, len(dx), keep, part)
+        return cls(source, targets, [e.spec.dof for e in embs], in_dim, encoder,
+                   _mlp_steps(model.cross_decoder), heads, head_group, pick, src_mid, src_half,
+                   cat("q_mid"), cat("q_half"), cat("q_lower"), cat("q_upper"), masks, keep,
+                   part)
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """Source input ``(B, in_dim)`` (human features, or source joints [rad]/[m]) ->
@@ -812,15 +833,14 @@ class Retargeter(nn.Module):
         """Latent ``(B, latent_dim)`` (clamped into [-1, 1]) -> all targets' joints
         ``(B, out_dim)`` [rad]/[m], each inside its limits."""
         z = torch.clamp(z, -1.0, 1.0)
-        if not self.dec_masks.numel():
-            u = torch.tanh(run_fused(z, self._dec))
-        else:
-            b, g = z.shape[0], self.n_groups
-            # (G*B, latent) rows through D_X, then each head reads its group's embedding.
-            zz = (z[None] * self.dec_masks[:, None]).reshape(g * b, -1)
-            e = run_fused(zz, self._dec[:self._n_dx])
-            e = e.reshape(g, b, -1).transpose(0, 1).reshape(b, -1)
-            u = torch.tanh(run_fused(e, self._dec[self._n_dx:]))
+        b = z.shape[0]
+        if self.dec_masks.numel():
+            # (G*B, latent) rows through D_X, one block of B per decoder mask group.
+            z = (z[None] * self.dec_masks[:, None]).reshape(self.n_groups * b, -1)
+        e = run_fused(z, self._dec).reshape(self.n_groups, b, -1)
+        # Every head reads its group's (B, embed) block: (H, B, embed) -> (H, B, max_dof).
+        h = _run_stacked(e.index_select(0, self.head_group), self._heads)
+        u = torch.tanh(h.transpose(0, 1).reshape(b, -1).index_select(1, self.head_pick))
         return torch.clamp(self.q_mid + self.q_half * u, min=self.q_lower, max=self.q_upper)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -4,12 +4,13 @@ every driver hold within 150 ms, which the supervisor reports."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from xcontrol.bus import qos
 from xcontrol.bus.messages import joint_names_hash
 from xcontrol.bus.session import Publisher, publisher_for
 from xcontrol.robots.catalog import load_robot
+from xcontrol.runtime.config import node_bus
 from xcontrol.testing import wait_until
 
 pytestmark = pytest.mark.sim
@@ -70,8 +72,16 @@ def test_status_and_estop_from_the_command_line(demo):
         rec.close()
 
 
-def _flood(session, cfg, stop: threading.Event, sent: list[int]) -> None:
-    pubs = {r: publisher_for(session, cfg.keys, r, "target", sender="flood") for r in ROBOTS}
+def _flood(bus: Any, keys: Any, stop: Any, sent: Any) -> None:
+    """Child process: JointTargets to every robot at FLOOD_HZ until ``stop`` is set.
+
+    It runs in its own process, as a misbehaving node would: a flood thread inside the test
+    process would share the GIL with the e-stop publisher and delay its put after the stamp.
+    """
+    from xcontrol.bus.session import open_session
+
+    session = open_session(bus)
+    pubs = {r: publisher_for(session, keys, r, "target", sender="flood") for r in ROBOTS}
     models = {r: load_robot(r) for r in ROBOTS}
     period = 1.0 / FLOOD_HZ
     next_t = time.monotonic()
@@ -80,11 +90,13 @@ def _flood(session, cfg, stop: threading.Event, sent: list[int]) -> None:
             m = models[r]
             pub.put(msgs.JointTarget(robot=r, positions=m.home,
                                      names_hash=joint_names_hash(m.joint_names)))
-            sent[0] += 1
+            with sent.get_lock():
+                sent.value += 1
         next_t += period
         time.sleep(max(0.0, next_t - time.monotonic()))
     for pub in pubs.values():
         pub.close()
+    session.close()
 
 
 def test_estop_reaches_every_driver_within_10ms_p99_during_a_flood(demo):
@@ -99,12 +111,16 @@ def test_estop_reaches_every_driver_within_10ms_p99_during_a_flood(demo):
     estop = Publisher(session, cfg.keys.estop(), msgs.EStop, sender="operator_panel",
                       qos=qos.ESTOP, clock_ns=stamp)
     assert estop.wait_matched(10.0)
-    stop, sent = threading.Event(), [0]
-    flood = threading.Thread(target=_flood, args=(session, cfg, stop, sent))
+    ctx = multiprocessing.get_context("spawn")
+    stop, sent = ctx.Event(), ctx.Value("q", 0)
+    flood = ctx.Process(target=_flood, args=(node_bus(cfg.bus), cfg.keys, stop, sent),
+                        daemon=True)
     flood.start()
     latencies: list[float] = []
     try:
+        assert wait_until(lambda: sent.value > 0, 30.0), "the flood process did not start"
         time.sleep(0.5)
+        flooded_from = sent.value
         for _ in range(CYCLES):
             estop.put(msgs.EStop(engage=True, reason="flood test"))
             t_sent = stamps[-1]
@@ -124,14 +140,17 @@ def test_estop_reaches_every_driver_within_10ms_p99_during_a_flood(demo):
             for rec in status.values():
                 rec.clear()
             time.sleep(0.03)
+        flooded = (sent.value - flooded_from) / len(ROBOTS)
     finally:
         stop.set()
         flood.join(5.0)
+        if flood.is_alive():
+            flood.kill()
         for rec in status.values():
             rec.close()
         estop.close()
-    elapsed_rate = sent[0] / len(ROBOTS)
-    assert elapsed_rate > CYCLES * 0.03 * FLOOD_HZ * 0.5   # the flood ran throughout
+    # The flood ran throughout: at least half its rate over the cycles' 30 ms pauses alone.
+    assert flooded > CYCLES * 0.03 * FLOOD_HZ * 0.5, flooded
     p99 = float(np.percentile(latencies, 99))
     sys.stderr.write(f"\ne-stop delivery under a {FLOOD_HZ:g} Hz target flood: p50 "
                      f"{np.percentile(latencies, 50):.2f} ms, p99 {p99:.2f} ms, max "

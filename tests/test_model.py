@@ -238,6 +238,22 @@ def test_add_robot_creates_a_working_embedding_on_the_core_dtype():
     assert not ids & {id(p) for p in model.core_parameters()}
 
 
+def test_remove_robot_drops_only_its_embedding():
+    model = tiny(robots=(ARM,))
+    new = RobotSpec("newbie", 5, (-1.0,) * 5, (2.0,) * 5, ("LA", "RA"))
+    model.add_robot(new)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    model.remove_robot("newbie")
+    after = model.state_dict()
+    assert model.robot_names == ("arm",)
+    assert set(after) == {k for k in before if "newbie" not in k}
+    assert all(torch.equal(after[k], before[k]) for k in after)
+    with pytest.raises(RobotModelError, match="no robot 'newbie'"):
+        model.remove_robot("newbie")
+    with pytest.raises(RobotModelError, match="only robot"):
+        model.remove_robot("arm")
+
+
 def _robot_only_loss(model: LatentSpaceModel, name: str, gen: torch.Generator) -> torch.Tensor:
     """Reconstruction of random joints: it flows through E_X and D_X, not only E_r / D_r."""
     spec = model.spec(name)

@@ -228,3 +228,64 @@ def test_missing_checkpoint_file_is_named(tmp_path, motion_file, capsys):
     assert main(["retarget", "--motion", str(motion_file), "--target", "tiago_dual",
                  "--checkpoint", str(missing), "--out", str(tmp_path / "x.npz")]) == 2
     assert "nope.pt" in capsys.readouterr().err
+
+
+def test_keypoint_features_of_body_frame_keypoints_are_the_human_encoder_input():
+    from xcontrol.representation.features import (
+        SEGMENT_SLICES,
+        human_body_frame,
+        standing_features,
+        to_body_frame,
+    )
+    from xcontrol.retarget.latent import keypoint_features
+
+    motion = reaching_motion(1, fps=10.0, seed=4).slice(0, 5)
+    flat, _ = human_motion_features(motion.keypoints, motion.names, ("LA", "RA"))
+    kp = torch.tensor(motion.keypoints, dtype=torch.float64)
+    body = to_body_frame(kp, *human_body_frame(kp, motion.names))
+    got = keypoint_features(body, motion.names, ("LA", "RA", "TK", "LL", "RL"))
+    assert got.dtype == torch.float32 and got.shape == flat.shape
+    torch.testing.assert_close(got, flat, rtol=0, atol=1e-6)
+    # Segments not given take the standing pose, as for a motion that lacks them.
+    arms = keypoint_features(body, motion.names, ("RA",))
+    standing = standing_features().to(torch.float32).expand_as(flat)
+    ra = SEGMENT_SLICES["RA"]
+    torch.testing.assert_close(arms[:, ra], flat[:, ra], rtol=0, atol=1e-6)
+    others = torch.ones(flat.shape[1], dtype=torch.bool)
+    others[ra] = False
+    torch.testing.assert_close(arms[:, others], standing[:, others], rtol=0, atol=1e-6)
+
+
+def test_a_robot_source_through_its_keypoints_is_the_human_path_on_its_fk(checkpoint):
+    from xcontrol.retarget.latent import keypoint_features
+
+    rt = LatentRetargeter.from_checkpoint(checkpoint)
+    kinova = rt.robots["kinova_gen3"]
+    q = kinova.sample(6, torch.Generator().manual_seed(0)).numpy()
+    via_kp = rt.robot_to("kinova_gen3", q, ["tiago_dual"], via="keypoints")["tiago_dual"]
+    kp = kinova.keypoints(torch.as_tensor(q, dtype=kinova.dtype))
+    expect = rt.human_to(keypoint_features(kp, kinova.keypoint_names, ("RA",)), ["tiago_dual"])
+    np.testing.assert_array_equal(via_kp, expect["tiago_dual"])
+    via_er = rt.robot_to("kinova_gen3", q, ["tiago_dual"])["tiago_dual"]
+    assert not np.allclose(via_er, via_kp)
+    with pytest.raises(ValueError, match="via must be one of embedding, keypoints"):
+        rt.robot_to("kinova_gen3", q, ["tiago_dual"], via="joints")
+
+
+def test_eval_retarget_robot_source_rows_name_their_path(checkpoint, motion_file, capsys):
+    base = ["eval", "retarget", "--motion", str(motion_file), "--targets", "tiago_dual",
+            "--source", "kinova_gen3", "--checkpoint", str(checkpoint), "--max-frames", "4"]
+    assert main([*base, "--via", "embedding,keypoints", "--method", "latent,ik",
+                 "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["results"]
+    assert sorted((r["method"], r["via"]) for r in rows) == [
+        ("ik", ""), ("latent", "embedding"), ("latent", "keypoints")]
+    assert all(r["source"] == "kinova_gen3" and r["segments"] == ["RA"] for r in rows)
+    assert main([*base, "--via", "keypoints"]) == 0
+    assert "latent/kp" in capsys.readouterr().out
+    assert main([*base, "--via", "joints"]) == 2
+    assert "--via: unknown path(s) joints" in capsys.readouterr().err
+    human = ["eval", "retarget", "--motion", str(motion_file), "--targets", "tiago_dual",
+             "--checkpoint", str(checkpoint), "--via", "keypoints"]
+    assert main(human) == 2
+    assert "--via applies to a robot --source" in capsys.readouterr().err

@@ -171,10 +171,37 @@ def test_add_robot_trains_only_the_new_embedding(tmp_path):
         assert torch.equal(value, sb[key]), f"{key} changed during add-robot"
     new = [k for k in sb if k not in sa]
     assert new and all("panda" in k for k in new)
-    with pytest.raises(CheckpointError, match="already has robot 'panda'"):
+    with pytest.raises(CheckpointError, match="already has robot .panda.; pass --replace"):
         add_robot(out, "panda", tmp_path / "again.pt", cfg, progress=_progress(5))
     with pytest.raises(CheckpointError, match="is the input checkpoint"):
         add_robot(base, "panda", base, cfg, progress=_progress(5))
+
+
+def test_replace_fits_a_robot_again_as_if_it_were_added_afresh(tmp_path):
+    base = tmp_path / "base.pt"
+    train_latent(_cfg(4), base, progress=_progress(4))
+    cfg = AdaptConfig(steps=3, batch=_BATCH, eval=EvalConfig(every=3, poses=64),
+                      loss=LossConfig(fk_consistency=1.0))
+    added = tmp_path / "plus.pt"
+    add_robot(base, "panda", added, cfg, progress=_progress(3))
+    # Replacing panda in `added` (with a different config first, so its embedding differs)
+    # gives the same weights as adding it to the base: the fresh embedding depends on the seed.
+    other = tmp_path / "other.pt"
+    add_robot(added, "panda", other, AdaptConfig(steps=2, seed=5, batch=_BATCH,
+                                                   eval=EvalConfig(every=2, poses=64)),
+              replace=True, progress=_progress(2))
+    again = tmp_path / "again.pt"
+    meta = add_robot(other, "panda", again, cfg, replace=True, progress=_progress(3))
+    sa = load_checkpoint(added, kind="latent")[0].state_dict()
+    so = load_checkpoint(other, kind="latent")[0].state_dict()
+    sg = load_checkpoint(again, kind="latent")[0].state_dict()
+    assert sa.keys() == sg.keys()
+    assert all(torch.equal(sa[k], sg[k]) for k in sa)
+    assert any(not torch.equal(sa[k], so[k]) for k in sa if "panda" in k)
+    assert [a["robot"] for a in meta["added_robots"]] == ["panda"]
+    assert meta["added_robots"][0]["config"]["steps"] == 3
+    with pytest.raises(CheckpointError, match="has no robot 'baxter' to replace"):
+        add_robot(base, "baxter", tmp_path / "x.pt", cfg, replace=True, progress=_progress(3))
 
 
 def test_train_config_errors_name_file_and_key(tmp_path):

@@ -30,6 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--method", default="latent",
                    help="comma-separated: latent, ik (the per-frame IK baseline), latent+ik "
                         "(IK seeded per frame by the latent model); e.g. latent,ik")
+    r.add_argument("--via", default="embedding", help="a robot source's path into the latent "
+                   "space: embedding (its E_r, the paper; default) or keypoints (its FK "
+                   "keypoints through E_h, as mirroring with an alignment runs); "
+                   "comma-separated for both")
     r.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
     r.add_argument("--segments", help="comma-separated segments the metrics average over, e.g. "
                    "RA (default: every segment source and target share)")
@@ -76,6 +80,17 @@ def run_retarget(args: argparse.Namespace) -> int:
         if m not in METHODS:
             raise XControlError(f"--method: unknown method {m!r}; use one or more of "
                                 f"{', '.join(METHODS)}, comma-separated")
+    from xcontrol.retarget.latent import ROBOT_PATHS
+
+    vias = [v for v in args.via.split(",") if v]
+    bad = [v for v in vias if v not in ROBOT_PATHS]
+    if bad or not vias:
+        raise XControlError(f"--via: unknown path(s) {', '.join(bad) or '(none)'}; use one or "
+                            f"more of {', '.join(ROBOT_PATHS)}, comma-separated")
+    if args.source == "human":
+        if args.via != "embedding":
+            raise XControlError("--via applies to a robot --source, not to human motion")
+        vias = ["embedding"]
     needs_latent = any(m != "ik" for m in methods) or args.source != "human"
     need = tuple(targets) + (() if args.source == "human" else (args.source,))
     latent = LatentRetargeter.from_checkpoint(args.checkpoint, require_robots=need) \
@@ -90,9 +105,10 @@ def run_retarget(args: argparse.Namespace) -> int:
             motion = motion.resample(motion.fps / args.stride)
         for target in targets:
             for method in methods:
-                rows.append(evaluate_pair(motion, args.source, target, method, latent,
-                                          ik_iters=args.ik_iters, segments=segments,
-                                          ik_omega=args.ik_omega))
+                for via in (vias if method != "ik" else vias[:1]):
+                    rows.append(evaluate_pair(motion, args.source, target, method, latent,
+                                              ik_iters=args.ik_iters, segments=segments,
+                                              ik_omega=args.ik_omega, via=via))
     results = aggregate(rows)
     if args.json:
         out = {"checkpoint": str(getattr(latent, "path", "")) if latent else None,

@@ -2,6 +2,7 @@
 
     xcontrol train --config configs/train/default.yaml --out runs/latent.pt
     xcontrol add-robot --checkpoint runs/latent.pt --robot talos --out runs/latent_talos.pt
+    xcontrol add-robot --checkpoint runs/latent_talos.pt --robot talos --replace --out ...
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--config", type=Path, help="adaptation config YAML (default: built-in)")
     a.add_argument("--steps", type=int, help="override the number of steps")
     a.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    a.add_argument("--replace", action="store_true",
+                   help="fit the embedding of a robot the checkpoint already has again, from "
+                        "scratch (e.g. after its profile changed)")
     a.set_defaults(func=run_add_robot)
 
 
@@ -57,7 +61,7 @@ def run_add_robot(args: argparse.Namespace) -> int:
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     ck = args.checkpoint or default_checkpoint()
-    meta = add_robot(ck, args.robot, args.out, cfg, force=args.force)
+    meta = add_robot(ck, args.robot, args.out, cfg, force=args.force, replace=args.replace)
     sys.stdout.write(json.dumps({"checkpoint": str(args.out), "added": args.robot,
                                  "heldout": meta["heldout"]}, indent=2) + "\n")
     return 0

@@ -2,7 +2,9 @@
 
 For a human source, each motion's keypoints give the reference features; for a robot source,
 the source motion is the latent retargeting of the human clip to that robot (as in the paper),
-and its FK gives the reference. The target's joints (latent model or IK baseline) go through FK
+and its FK gives the reference. A robot source enters the latent space through its embedding
+E_r (``via="embedding"``, the paper) or through its FK keypoints and E_h (``via="keypoints"``,
+the retarget node's mirroring path when an alignment connects the two robots). The target's joints (latent model or IK baseline) go through FK
 and the metrics compare the two feature sets over the segments both have:
 RS (Eq. 1), mean limb angle [deg], NDS [arm lengths], NVS [arm lengths/s at the motion's frame
 rate] and the retargeting time per frame [ms].
@@ -22,7 +24,7 @@ from xcontrol.representation import metrics
 from xcontrol.representation.features import SegmentFeatures
 from xcontrol.retarget import METHODS
 from xcontrol.retarget.ik import IKRetargeter, method_omega
-from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
+from xcontrol.retarget.latent import ROBOT_PATHS, LatentRetargeter, human_motion_features
 from xcontrol.robots.catalog import load_robot
 
 
@@ -35,6 +37,7 @@ class RetargetRow:
     frames: int
     fps: float
     segments: tuple[str, ...]
+    via: str    # into the latent space: "human", a robot source's ROBOT_PATHS entry; IK: ""
     rs: float
     limb_deg: float
     nds: float
@@ -61,18 +64,22 @@ def _subset(feats: dict[str, SegmentFeatures], segments) -> dict[str, SegmentFea
 
 def evaluate_pair(motion: Motion, source: str, target: str, method: str,
                   latent: LatentRetargeter | None, ik_iters: int = 20,
-                  segments: tuple[str, ...] | None = None, ik_omega: float | None = None
-                  ) -> RetargetRow:
+                  segments: tuple[str, ...] | None = None, ik_omega: float | None = None,
+                  via: str = "embedding") -> RetargetRow:
     """One row of the table: ``motion`` from ``source`` (``human`` or a robot) to ``target``.
 
     The target's whole pose is retargeted (and, for IK, solved) over every segment both have;
     ``segments`` (default: all of those) picks the segments the metrics average over;
     ``ik_omega`` is the weight of the EE term in the IK objective (default:
-    :func:`~xcontrol.retarget.ik.method_omega`).
+    :func:`~xcontrol.retarget.ik.method_omega`); ``via`` is how a robot source enters the
+    latent space (:data:`~xcontrol.retarget.latent.ROBOT_PATHS`).
 
     Raises:
-        XControlError: A requested segment is not shared by source and target.
+        XControlError: A requested segment is not shared by source and target, or an unknown
+            ``via``.
     """
+    if via not in ROBOT_PATHS:
+        raise XControlError(f"unknown robot source path {via!r}; use {', '.join(ROBOT_PATHS)}")
     tgt = load_robot(target, dtype=torch.float64)
     if source == "human":
         flat, ref = human_motion_features(motion.keypoints, motion.names, tgt.segment_names,
@@ -108,7 +115,7 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
             if src_q is None:
                 q[i] = latent.human_to(flat[i:i + 1], [target])[target][0]
             else:
-                q[i] = latent.robot_to(source, src_q[i:i + 1], [target])[target][0]
+                q[i] = latent.robot_to(source, src_q[i:i + 1], [target], via=via)[target][0]
         if method == "latent+ik":
             q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref, seeds=q)
     else:
@@ -118,38 +125,42 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
     ref = _subset(ref, scored)
     return RetargetRow(
         motion=motion.source, source=source, target=target, method=method, frames=frames,
-        fps=motion.fps, segments=scored, rs=metrics.rs(ref, out),
-        limb_deg=metrics.limb_angle_deg(ref, out), nds=metrics.nds(ref, out), nvs=metrics.nvs(ref, out, motion.fps),
+        fps=motion.fps, segments=scored,
+        via="" if method == "ik" else "human" if source == "human" else via,
+        rs=metrics.rs(ref, out), limb_deg=metrics.limb_angle_deg(ref, out),
+        nds=metrics.nds(ref, out), nvs=metrics.nvs(ref, out, motion.fps),
         ms_per_frame=1e3 * elapsed / frames)
 
 
 def aggregate(rows: list[RetargetRow]) -> list[dict]:
     """Frame-weighted mean of the rows of each (source, target, method, segments) over the
     motions."""
-    groups: dict[tuple[str, str, str, tuple[str, ...]], list[RetargetRow]] = {}
+    groups: dict[tuple[str, str, str, tuple[str, ...], str], list[RetargetRow]] = {}
     for r in rows:
-        groups.setdefault((r.source, r.target, r.method, r.segments), []).append(r)
+        groups.setdefault((r.source, r.target, r.method, r.segments, r.via), []).append(r)
     out = []
-    for (source, target, method, segments), rs in groups.items():
+    for (source, target, method, segments, via), rs in groups.items():
         w = np.array([r.frames for r in rs], dtype=np.float64)
         avg = {k: float(np.average([getattr(r, k) for r in rs], weights=w))
                for k in ("rs", "limb_deg", "nds", "nvs", "ms_per_frame")}
         out.append({"source": source, "target": target, "method": method,
-                    "segments": list(segments), "motions": [r.motion for r in rs],
+                    "segments": list(segments), "via": via, "motions": [r.motion for r in rs],
                     "frames": int(w.sum()),
                     **{k: round(v, 5) for k, v in avg.items()}})
     return out
 
 
 def format_table(results: list[dict]) -> str:
-    """Table I layout: one line per (source, target, method)."""
+    """Table I layout: one line per (source, target, method); a robot source's method is
+    marked ``/kp`` when it entered through its keypoints."""
     head = (f"{'source':<12} {'target':<12} {'method':<9} {'segments':<14} {'frames':>6} "
             f"{'RS':>8} "
             f"{'limb deg':>9} {'NDS':>8} {'NVS (1/s)':>10} {'ms/frame':>9}")
     lines = [head, "-" * len(head)]
     for r in results:
         segs = "+".join(r["segments"])
-        lines.append(f"{r['source']:<12} {r['target']:<12} {r['method']:<9} {segs:<14} "
+        method = r["method"] + ("/kp" if r.get("via") == "keypoints" else "")
+        lines.append(f"{r['source']:<12} {r['target']:<12} {method:<9} {segs:<14} "
                      f"{r['frames']:>6} "
                      f"{r['rs']:>8.4f} {r['limb_deg']:>9.3f} {r['nds']:>8.4f} "
                      f"{r['nvs']:>10.4f} {r['ms_per_frame']:>9.3f}")

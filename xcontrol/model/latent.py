@@ -358,6 +358,17 @@ class LatentSpaceModel(nn.Module):
         self.embeddings[spec.name] = emb
         return emb
 
+    def remove_robot(self, name: str) -> None:
+        """Drop robot ``name``'s E_r / D_r (the core and the other robots are untouched).
+
+        Raises:
+            RobotModelError: No robot of that name, or it is the model's only robot.
+        """
+        self.embedding(name)
+        if len(self.embeddings) == 1:
+            raise RobotModelError(f"cannot remove {name!r}: it is the latent model's only robot")
+        del self.embeddings[name]
+
     def segment_mask(self, name: str) -> torch.Tensor:
         """Which of :attr:`segments` robot ``name`` has.
 

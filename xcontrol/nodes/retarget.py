@@ -186,16 +186,6 @@ class RetargetSummary:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
-def _standing_flat() -> Any:
-    """(42,) human features with every segment at the standing pose (what training fills in
-    for segments a motion lacks): a pair of shoulders, nothing else present."""
-    from xcontrol.retarget.latent import human_motion_features
-
-    shoulders = np.array([[[0.0, 0.2, 1.4], [0.0, -0.2, 1.4]]])
-    flat, _ = human_motion_features(shoulders, ("l_shoulder", "r_shoulder"), ())
-    return flat[0]
-
-
 class RetargetFrame(NamedTuple):
     """The outcome of one input frame.
 
@@ -250,7 +240,6 @@ class RetargetPlan:
             self.followed[t] = tuple(segs)
             segs_needed.update(segs)
         self.need_segments = tuple(s for s in SEGMENTS if s in segs_needed)
-        self.standing = _standing_flat().to(torch.float32)
         self.latent_layout = (not model.coupled and tuple(model.segments) == SEGMENTS
                               and model.latent_dim == LATENT_SHAPE[0] * LATENT_SHAPE[1])
         # Which path each target takes, and its fused network.
@@ -360,7 +349,7 @@ class RetargetPlan:
         """
         import torch
 
-        from xcontrol.representation.features import SEGMENT_SLICES, body_features
+        from xcontrol.retarget.latent import keypoint_features
 
         if not np.isfinite(positions).all():
             summary.reject("non_finite")
@@ -380,16 +369,9 @@ class RetargetPlan:
             if self.human_rt is not None:
                 src = self.models[str(self.cfg.robot)]
                 kp = src.keypoints_single(positions)
-                rows = []
-                for t in self.human_targets:
-                    rotated = kp @ self.rotations[t].T
-                    feats = body_features(torch.as_tensor(rotated[None]), self.src_segments,
-                                          src.keypoint_names)
-                    flat = self.standing.clone()
-                    for s in self.src_segments:
-                        flat[SEGMENT_SLICES[s]] = feats[s].flat()[0].to(torch.float32)
-                    rows.append(flat)
-                zk = self.human_rt.encode(torch.stack(rows))
+                rotated = np.stack([kp @ self.rotations[t].T for t in self.human_targets])
+                zk = self.human_rt.encode(keypoint_features(
+                    torch.as_tensor(rotated), src.keypoint_names, self.src_segments))
                 if latent is None:
                     latent = zk[0]
                 got = self._pack(self.human_rt, self.human_rt.decode(zk),

@@ -82,6 +82,32 @@ def human_motion_features(world_kp: np.ndarray | torch.Tensor, names: tuple[str,
     return flat.to(torch.float32), feats
 
 
+#: How a robot source enters the latent space: through its own embedding E_r and E_X (the
+#: paper), or through its keypoints (FK in its body frame) and the human encoder E_h, as the
+#: retarget node mirrors when the deployment's alignment connects source and target.
+ROBOT_PATHS = ("embedding", "keypoints")
+
+
+def keypoint_features(body_kp: torch.Tensor, names: tuple[str, ...],
+                      segments: tuple[str, ...]) -> torch.Tensor:
+    """E_h input of body-frame keypoints: the features of ``segments``, a standing pose for
+    the other segments.
+
+    Args:
+        body_kp: (B, K, 3) [m] keypoints in the body frame, named ``names``.
+        names: Keypoint names of the K columns.
+        segments: Segments the keypoints cover.
+
+    Returns:
+        (B, 42) float32.
+    """
+    feats = body_features(body_kp, tuple(segments), names)
+    flat = _STANDING.to(body_kp.dtype).repeat(body_kp.shape[0], 1)
+    for s in segments:
+        flat[:, SEGMENT_SLICES[s]] = feats[s].flat().to(body_kp.dtype)
+    return flat.to(torch.float32)
+
+
 def neutral_latent(model: LatentSpaceModel) -> torch.Tensor:
     """(latent_dim,) ``E_h`` of a standing human (:func:`standing_features`), no gradient."""
     if model.human_dim != BODY_DIM:
@@ -130,9 +156,25 @@ class LatentRetargeter:
         return {k: v.double().numpy() for k, v in out.items()}
 
     @torch.inference_mode()
-    def robot_to(self, source: str, q: np.ndarray, targets: list[str]) -> dict[str, np.ndarray]:
-        """Joints of each target for (B, dof_source) joints of robot ``source`` (the segments
-        the source lacks take a standing human's latent)."""
+    def robot_to(self, source: str, q: np.ndarray, targets: list[str],
+                 via: str = "embedding") -> dict[str, np.ndarray]:
+        """Joints of each target for (B, dof_source) joints of robot ``source``.
+
+        ``via`` is one of :data:`ROBOT_PATHS`: ``"embedding"`` encodes the joints with the
+        source's E_r (the segments the source lacks take a standing human's latent);
+        ``"keypoints"`` encodes the features of its FK keypoints (body frame) with E_h, a
+        standing pose for the segments it lacks.
+
+        Raises:
+            ValueError: An unknown ``via``.
+        """
+        if via == "keypoints":
+            src = self.robots[source]
+            kp = src.keypoints(torch.as_tensor(q, dtype=src.dtype))
+            return self.human_to(keypoint_features(kp, src.keypoint_names, src.segment_names),
+                                 targets)
+        if via != "embedding":
+            raise ValueError(f"via must be one of {', '.join(ROBOT_PATHS)}, got {via!r}")
         z = self.model.encode_robot(source, torch.as_tensor(q, dtype=torch.float32))
         z = self.model.fill_absent(source, z, self.neutral)
         out = self.model.retarget_all(z, targets)

@@ -366,14 +366,18 @@ def train_latent(cfg: TrainConfig, out: Path, *, force: bool = False, resume: bo
 
 
 def add_robot(checkpoint: Path, robot: str, out: Path, cfg: AdaptConfig, *, force: bool = False,
-              progress: Progress | None = None) -> dict:
+              replace: bool = False, progress: Progress | None = None) -> dict:
     """Add ``robot`` to a trained latent space by training only its E_r / D_r.
 
     The core (E_h, E_X, D_X) and the other robots' embeddings are frozen and stay bit-identical.
+    With ``replace``, a robot the checkpoint already has is fitted again from a fresh E_r / D_r
+    (for example after its robot profile changed): the result is the same as adding it to the
+    checkpoint without it, and its earlier ``added_robots`` entry is dropped.
 
     Raises:
-        CheckpointError: ``out`` exists without ``force``, ``out`` is the input checkpoint, or
-            the checkpoint already has ``robot``.
+        CheckpointError: ``out`` exists without ``force``, ``out`` is the input checkpoint, the
+            checkpoint already has ``robot`` and ``replace`` is off, or ``replace`` is on and it
+            does not have ``robot``.
     """
     checkpoint, out = Path(checkpoint), Path(out)
     if out.resolve() == checkpoint.resolve():
@@ -383,9 +387,23 @@ def add_robot(checkpoint: Path, robot: str, out: Path, cfg: AdaptConfig, *, forc
     _set_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     model, base_meta = load_checkpoint(checkpoint, kind="latent")
-    if robot in model.robot_names:
-        raise CheckpointError(f"{checkpoint} already has robot {robot!r}")
+    if robot in model.robot_names and not replace:
+        raise CheckpointError(f"{checkpoint} already has robot {robot!r}; pass --replace to fit "
+                              "its embedding again")
+    if replace and robot not in model.robot_names:
+        raise CheckpointError(f"--replace: {checkpoint} has no robot {robot!r} to replace; it "
+                              f"has {', '.join(model.robot_names)}")
     new = load_robot(robot)
+    if replace:
+        if len(model.robot_names) == 1:
+            raise CheckpointError(f"--replace: {robot!r} is the only robot of {checkpoint}")
+        model.remove_robot(robot)
+        base_meta = dict(base_meta)
+        base_meta["added_robots"] = [a for a in base_meta.get("added_robots", [])
+                                     if a.get("robot") != robot]
+    # The new embedding's initial weights depend on the seed alone, not on what the
+    # checkpoint held: adding and replacing give the same result.
+    torch.manual_seed(cfg.seed)
     model.add_robot(robot_spec(new))
     robots = {n: load_robot(n) for n in model.robot_names}
     human = HumanData(cfg.human_data, cfg.seed)

@@ -3,7 +3,7 @@
 #
 #   xcontrol add-robot --checkpoint runs/latent_base.pt --robot talos \
 #       --config configs/train/add_robot.yaml --out xcontrol/assets/latent_default.pt
-steps: 3000
+steps: 3500
 seed: 1
 lr: 1.0e-3         # constant: measured better for talos than a cosine decay to 1e-4
 threads: 2

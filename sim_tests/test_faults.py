@@ -30,8 +30,9 @@ pytestmark = pytest.mark.sim
 ROBOTS = ("tiago_dual", "kinova_gen3")
 #: The retarget node publishes targets at the capture's 30 Hz; the flood is 10 times that.
 FLOOD_HZ = 300.0
-#: E-stop engage/release cycles measured during the flood.
-CYCLES = 40
+#: E-stop engage/release cycles measured during the flood: 2 deliveries each, so that the p99
+#: is a percentile (1 % of 200 is 2 deliveries) and not the largest of a few dozen samples.
+CYCLES = 100
 
 
 @pytest.fixture(scope="module")

@@ -215,8 +215,10 @@ class _Stopped(Exception):
     """The node is stopping or a newer goal preempts the running one."""
 
 
-def build_runners(cfg: PolicyNodeConfig) -> dict[str, Any]:
-    """One :class:`~xcontrol.policy.runner.PolicyRunner` per served arm, sharing the models.
+def build_runners(cfg: PolicyNodeConfig, loaded: tuple[Any, Any] | None = None
+                  ) -> dict[str, Any]:
+    """One :class:`~xcontrol.policy.runner.PolicyRunner` per served arm, sharing the models
+    (``loaded``: as :func:`~xcontrol.policy.goals.runners_for`).
 
     Raises:
         CheckpointError: A checkpoint is missing, corrupt, lacks the robot or the policy was
@@ -236,7 +238,7 @@ def build_runners(cfg: PolicyNodeConfig) -> dict[str, Any]:
 
     return runners_for(profile, checkpoint=cfg.checkpoint, policy=cfg.policy, arms=cfg.arms,
                        rate_hz=cfg.rate_hz, deterministic=cfg.deterministic, seed=cfg.seed,
-                       frame_resolver=resolve, tolerance_m=cfg.tolerance_m)
+                       frame_resolver=resolve, tolerance_m=cfg.tolerance_m, loaded=loaded)
 
 
 def run(cfg: PolicyNodeConfig, session: zenoh.Session, stop: threading.Event, *,

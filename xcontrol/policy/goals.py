@@ -481,7 +481,7 @@ def _kind(step: Step) -> str:
 
 def runners_for(robot: str, *, checkpoint: str | Path | None = None,
                 policy: str | Path | None = None, arms: Sequence[str] | None = None,
-                **kwargs: Any) -> dict[str, PolicyRunner]:
+                loaded: tuple[Any, Any] | None = None, **kwargs: Any) -> dict[str, PolicyRunner]:
     """One :class:`PolicyRunner` per arm of ``robot`` that the policy serves, sharing one
     loaded latent space and policy (defaults: the shipped checkpoints).
 
@@ -490,6 +490,8 @@ def runners_for(robot: str, *, checkpoint: str | Path | None = None,
         checkpoint: Latent checkpoint.
         policy: Policy checkpoint.
         arms: Arm segments wanted (default: every arm the robot has and the policy serves).
+        loaded: ``(latent model, load_policy(...) result)`` already loaded from ``checkpoint``
+            and ``policy``, to skip loading them again.
         **kwargs: Passed to :class:`PolicyRunner` (``frame_resolver``, ``refine`` ...).
 
     Raises:
@@ -501,9 +503,11 @@ def runners_for(robot: str, *, checkpoint: str | Path | None = None,
     from xcontrol.robots.catalog import load_robot
 
     model = load_robot(robot)
-    ck = Path(checkpoint) if checkpoint is not None else default_checkpoint()
-    latent, _ = load_checkpoint(ck, kind="latent", require_robots=(model.name,))
-    pol, spec, _ = load_policy(policy)
+    if loaded is None:
+        ck = Path(checkpoint) if checkpoint is not None else default_checkpoint()
+        loaded = (load_checkpoint(ck, kind="latent", require_robots=(model.name,))[0],
+                  load_policy(policy))
+    latent, (pol, spec, _) = loaded
     wanted = tuple(arms) if arms is not None else tuple(
         a for a in ARM_SEGMENTS if a in model.segment_names and a in spec.arms)
     if not wanted:

@@ -692,15 +692,15 @@ def _check_policy(c: Any, cfg: RuntimeConfig, at: str) -> None:
 
     latent = Path(c.checkpoint) if c.checkpoint is not None else default_checkpoint()
     try:
-        load_checkpoint(latent, kind="latent",
-                        require_robots=(load_robot(_profile_of(c.robot, cfg)).name,))
+        model, _ = load_checkpoint(latent, kind="latent",
+                                   require_robots=(load_robot(_profile_of(c.robot, cfg)).name,))
     except CheckpointError as e:
         raise _checkpoint_error(e, at, "checkpoint", c.checkpoint) from e
     try:
-        load_policy(c.policy)
+        policy = load_policy(c.policy)
     except CheckpointError as e:
         raise _checkpoint_error(e, at, "policy", c.policy) from e
-    runners = build_runners(c)
+    runners = build_runners(c, loaded=(model, policy))
     if c.sequence is not None:
         try:
             seq = load_goal_sequence(c.sequence)

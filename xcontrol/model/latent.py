@@ -724,10 +724,9 @@ class Retargeter(nn.Module):
     D_X once (on one row per decoder mask group of the targets, see
     :meth:`LatentSpaceModel.decoder_groups`) and all target D_r heads as one batched matrix
     product per layer (each head reads its own group's embedding), with no dict look-ups and
-    no shape checks (callers pass
-    ``(B, in_dim)`` float tensors of the model's dtype). Call it under
-    ``torch.inference_mode()``. Per-robot joints are ``out[:, retargeter.slices[name]]`` or
-    ``retargeter.split(out)``.
+    no shape checks (callers pass ``(B, in_dim)`` float tensors of the model's dtype). Call it
+    under ``torch.inference_mode()``. Per-robot joints are ``out[:, retargeter.slices[name]]``
+    or ``retargeter.split(out)``.
 
     Attributes:
         source: ``"human"`` or the source robot's name.

@@ -1,0 +1,71 @@
+"""``xcontrol bench train`` on tiny configs: it times real steps of both runs and projects the
+wall time from them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from xcontrol.cli import main
+from xcontrol.training.config import BatchConfig, EvalConfig, ModelConfig, TrainConfig
+from xcontrol.training.latent import train_latent
+from xcontrol.training.progress import Progress
+
+_BATCH = {"human": 48, "robot": 48, "triplets": 64, "temporal": 16}
+
+
+class _Quiet:
+    def write(self, s):
+        pass
+
+    def flush(self):
+        pass
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("bench_train")
+    train = folder / "train.yaml"
+    train.write_text(yaml.safe_dump({
+        "robots": ["kinova_gen3"], "steps": 600, "threads": 1, "batch": _BATCH,
+        "model": {"hidden": 32, "layers": 3}, "eval": {"every": 200, "poses": 32},
+        "loss": {"fk_consistency": 1.0}}))
+    adapt = folder / "adapt.yaml"
+    adapt.write_text(yaml.safe_dump({"steps": 300, "threads": 1, "batch": _BATCH,
+                                     "eval": {"every": 300, "poses": 32}}))
+    ck = folder / "ck.pt"
+    train_latent(TrainConfig(robots=("kinova_gen3",), steps=2, checkpoint_every=2,
+                             batch=BatchConfig(**_BATCH), model=ModelConfig(hidden=32, layers=3),
+                             eval=EvalConfig(every=2, poses=32)),
+                 ck, progress=Progress(2, stream=_Quiet()))
+    return train, adapt, ck
+
+
+def test_bench_train_projects_both_runs_from_timed_steps(tiny, capsys):
+    train, adapt, ck = tiny
+    assert main(["bench", "train", "--config", str(train), "--adapt-config", str(adapt),
+                 "--checkpoint", str(ck), "--robot", "panda", "--steps", "3", "--warmup", "1",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["benchmark"] == "train" and out["timed_steps"] == 3
+    for key, steps, evals, target in (("train", 600, 4, 45.0), ("add_robot", 300, 2, 10.0)):
+        r = out[key]
+        assert r["steps"] == steps and r["threads"] == 1 and r["target_min"] == target
+        assert 0 < r["s_per_step_p50"] <= r["s_per_step_max"]
+        expect = (r["s_per_step_p50"] * steps + r["eval_s"] * evals) / 60.0
+        assert r["projected_wall_min"] == pytest.approx(expect, rel=1e-2, abs=1e-3)
+        assert r["within_target"] == (r["projected_wall_min"] <= target)
+    assert out["add_robot"]["robot"] == "panda"
+    # Text form, train only.
+    assert main(["bench", "train", "--config", str(train), "--steps", "1", "--warmup", "0",
+                 "--no-add-robot"]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("train: ") and "add_robot" not in text and "x 600 steps" in text
+
+
+def test_bench_train_names_a_missing_config(tmp_path, capsys):
+    missing = tmp_path / "nope.yaml"
+    assert main(["bench", "train", "--config", str(missing), "--no-add-robot"]) == 2
+    assert "nope.yaml: no such config file" in capsys.readouterr().err

@@ -29,6 +29,7 @@ from xcontrol.nodes.frames import AlignmentConfig, FrameEdge
 from xcontrol.nodes.policy import PolicyNodeConfig
 from xcontrol.nodes.retarget import RetargetConfig, RetargetPlan, RetargetSummary
 from xcontrol.representation.skeleton import KEYPOINTS
+from xcontrol.retarget.latent import LatentRetargeter
 from xcontrol.robots.catalog import load_robot
 from xcontrol.testing import loopback_sessions, wait_until
 
@@ -341,7 +342,8 @@ def test_a_mirrored_robot_named_apart_from_its_profile_uses_its_own_frames(tiny)
         for label, alignment in (("latent", AlignmentConfig()), ("aligned", edge(src))):
             plan = RetargetPlan(RetargetConfig(targets=("tiago_dual",), robot=src,
                                                checkpoint=tiny.latent, alignment=alignment,
-                                               profiles=profiles))
+                                               profiles=profiles,
+                                               via="embedding" if label == "latent" else None))
             assert plan.paths == {"tiago_dual": "latent" if label == "latent" else "keypoints"}
             frames[src, label] = plan.robot_frame(q_src, RetargetSummary()).targets
     for label in ("latent", "aligned"):
@@ -373,10 +375,11 @@ def test_retarget_node_mirrors_a_robot_with_and_without_alignment(tiny):
                                                rpy=(0.0, np.pi / 2, np.pi / 2)),))
     results = {}
     for label, alignment in (("latent", AlignmentConfig()), ("aligned", aligned),
-                             ("turned", turned)):
+                             ("turned", turned), ("profiles", AlignmentConfig())):
         cfg = RetargetConfig(targets=("tiago_dual",), robot="kinova_gen3",
                              checkpoint=tiny.latent, segments={"tiago_dual": ("RA",)},
-                             alignment=alignment, max_rate_hz=100.0)
+                             alignment=alignment, max_rate_hz=100.0,
+                             via="embedding" if label == "latent" else None)
         frame = RetargetPlan(cfg).robot_frame(q_src, RetargetSummary())
         expected = frame.targets["tiago_dual"]
         with loopback_sessions(2) as (a, b):
@@ -404,6 +407,12 @@ def test_retarget_node_mirrors_a_robot_with_and_without_alignment(tiny):
         np.testing.assert_array_equal(q[left], TIAGO.home[left])
     # The alignment's rotation changes what the TIAGo does.
     assert np.abs(results["aligned"] - results["turned"]).max() > 1e-3
+    # Without an alignment the keypoints go through unrotated: the profiles' body frames.
+    rt = LatentRetargeter.from_checkpoint(tiny.latent)
+    expect = rt.robot_to("kinova_gen3", q_src[None], ["tiago_dual"], via="keypoints")
+    right = TIAGO.segment_slice("RA")
+    np.testing.assert_allclose(results["profiles"][right], expect["tiago_dual"][0][right],
+                               rtol=0, atol=1e-5)
 
 
 def test_retarget_config_refuses_bad_fields():
@@ -413,6 +422,10 @@ def test_retarget_config_refuses_bad_fields():
         RetargetConfig(targets=("kinova_gen3",), robot="kinova_gen3")
     with pytest.raises(Exception, match=r"segments\.g1: not one of the targets"):
         RetargetConfig(targets=("tiago_dual",), human="op", segments={"g1": ("RA",)})
+    with pytest.raises(Exception, match="via: only with a robot source"):
+        RetargetConfig(targets=("tiago_dual",), human="op", via="keypoints")
+    with pytest.raises(Exception, match="via: must be one of embedding, keypoints"):
+        RetargetConfig(targets=("tiago_dual",), robot="kinova_gen3", via="joints")
 
 
 # ------------------------------------------------------------------ policy node

@@ -80,7 +80,7 @@ def run_retarget(args: argparse.Namespace) -> int:
         if m not in METHODS:
             raise XControlError(f"--method: unknown method {m!r}; use one or more of "
                                 f"{', '.join(METHODS)}, comma-separated")
-    from xcontrol.retarget.latent import ROBOT_PATHS
+    from xcontrol.retarget import ROBOT_PATHS
 
     vias = [v for v in args.via.split(",") if v]
     bad = [v for v in vias if v not in ROBOT_PATHS]

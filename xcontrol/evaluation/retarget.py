@@ -22,9 +22,9 @@ from xcontrol.errors import XControlError
 from xcontrol.human.motion import Motion
 from xcontrol.representation import metrics
 from xcontrol.representation.features import SegmentFeatures
-from xcontrol.retarget import METHODS
+from xcontrol.retarget import METHODS, ROBOT_PATHS
 from xcontrol.retarget.ik import IKRetargeter, method_omega
-from xcontrol.retarget.latent import ROBOT_PATHS, LatentRetargeter, human_motion_features
+from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
 from xcontrol.robots.catalog import load_robot
 
 
@@ -72,7 +72,7 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
     ``segments`` (default: all of those) picks the segments the metrics average over;
     ``ik_omega`` is the weight of the EE term in the IK objective (default:
     :func:`~xcontrol.retarget.ik.method_omega`); ``via`` is how a robot source enters the
-    latent space (:data:`~xcontrol.retarget.latent.ROBOT_PATHS`).
+    latent space (:data:`~xcontrol.retarget.ROBOT_PATHS`).
 
     Raises:
         XControlError: A requested segment is not shared by source and target, or an unknown

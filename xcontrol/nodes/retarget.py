@@ -17,13 +17,14 @@ Inputs (exactly one):
   pose, as in training.
 * ``robot: <name>``: :class:`~xcontrol.bus.messages.JointState` of a source robot, for
   robot-to-robot mirroring, at most ``max_rate_hz`` frames per second (states stream at the
-  driver's rate). For each target, if the deployment's ``alignment:`` connects the two robots'
-  frames (e.g. ``kinova_gen3/base`` to ``tiago_dual/shoulder_RA``, see
-  :mod:`xcontrol.nodes.frames`), the source's keypoints (FK of the measured joints) are rotated by
-  the aligned rotation from the source's body frame to the target's and encoded through the
-  human encoder (features are translation- and scale-free, so only the rotation matters);
-  otherwise the source's joints are encoded by its own embedding ``E_r`` (the profiles' body
-  frames are the alignment). Startup logs which path each target uses.
+  driver's rate). By default (``via: keypoints``) the source's keypoints (FK of the measured
+  joints) are rotated from the source's body frame to each target's and encoded through the
+  human encoder (features are translation- and scale-free, so only the rotation matters). The
+  rotation is the deployment's ``alignment:`` where it connects the two robots' frames (e.g.
+  ``kinova_gen3/base`` to ``tiago_dual/shoulder_RA``, see :mod:`xcontrol.nodes.frames`), and
+  none where it does not (the profiles' body frames are then the alignment). With
+  ``via: embedding`` the source's joints are encoded by its own embedding ``E_r`` instead (the
+  paper's robot-to-robot path). Startup logs which path each target uses.
 
 Outputs: the decoded joints are inside the model's limits by construction; non-finite outputs are
 rejected and counted (nothing is published). Joints of segments a target does not command
@@ -49,6 +50,7 @@ from xcontrol.errors import ConfigError
 from xcontrol.nodes.frames import AlignmentConfig
 from xcontrol.nodes.stats import StatsReporter
 from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS
+from xcontrol.retarget import ROBOT_PATHS
 
 if TYPE_CHECKING:
     import zenoh
@@ -85,6 +87,12 @@ class RetargetConfig:
             output as it is. About 20-27 ms per robot per frame at 8 on a 2-core CPU
             (``xcontrol eval retarget --method latent+ik --ik-iters 8`` measures it); keep the
             frame rate within reach.
+        via: A robot source only: how it enters the latent space. ``"keypoints"`` (the
+            default): its FK keypoints through the human encoder, rotated from its body frame to
+            each target's by the deployment's alignment where that connects the two robots, and
+            with the profiles' body frames taken as aligned where it does not.
+            ``"embedding"``: its own E_r (the paper's robot-to-robot path). On held-out clips
+            the keypoint path is the closer one (README, robot-to-robot table).
         threads: Torch threads (1 keeps the node on one core).
         stats_period_s: NodeStats period [s].
         alignment: The deployment's frames (filled in by the runtime from ``alignment:``).
@@ -102,6 +110,7 @@ class RetargetConfig:
     max_rate_hz: float | None = None
     publish_latent: bool = True
     ik_iterations: int = 0
+    via: str | None = None
     threads: int = 1
     stats_period_s: float = 1.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
@@ -148,6 +157,13 @@ class RetargetConfig:
         if it and self.robot is not None:
             raise ConfigError("ik_iterations: only with a human source (human:), not when "
                               f"mirroring robot {self.robot!r}")
+        if self.via is not None:
+            if self.robot is None:
+                raise ConfigError("via: only with a robot source (robot:), not with human "
+                                  f"input {self.human!r}")
+            if self.via not in ROBOT_PATHS:
+                raise ConfigError(f"via: must be one of {', '.join(ROBOT_PATHS)}, got "
+                                  f"{self.via!r}")
         if isinstance(self.threads, bool) or not 1 <= self.threads <= 64:
             raise ConfigError(f"threads: must be an integer in [1, 64], got {self.threads!r}")
         if not (math.isfinite(self.stats_period_s) and self.stats_period_s > 0.0):
@@ -246,17 +262,20 @@ class RetargetPlan:
         self.rotations: dict[str, np.ndarray] = {}
         human_targets: list[str] = []
         robot_targets: list[str] = []
+        aligned: set[str] = set()
         if cfg.robot is None:
             human_targets = list(self.targets)
+        elif cfg.via == "embedding":
+            robot_targets = list(self.targets)
         else:
             graph = frame_graph(cfg.alignment, self.models)
             for t in self.targets:
                 try:
-                    tf = graph.transform(f"{cfg.robot}/body", f"{t}/body")
-                except ConfigError:
-                    robot_targets.append(t)
-                    continue
-                self.rotations[t] = np.array(tf.R)
+                    self.rotations[t] = np.array(
+                        graph.transform(f"{cfg.robot}/body", f"{t}/body").R)
+                    aligned.add(t)
+                except ConfigError:     # nothing connects them: the profiles' body frames
+                    self.rotations[t] = np.eye(3)
                 human_targets.append(t)
         self.paths = {t: ("latent" if t in robot_targets else
                           "keypoints" if cfg.robot is not None else "human")
@@ -276,12 +295,14 @@ class RetargetPlan:
             if self.paths[t] == "keypoints":
                 angle = math.degrees(math.acos(min(1.0, max(-1.0, (np.trace(
                     self.rotations[t]) - 1.0) / 2.0))))
-                logger.info("retarget %s: %s -> %s through aligned keypoints (rotation %.1f "
-                            "deg between the body frames)", cfg.node_name, cfg.robot, t, angle)
+                how = (f"rotation {angle:.1f} deg between the body frames" if t in aligned
+                       else "no alignment connects them: the profiles' body frames are taken "
+                            "as aligned")
+                logger.info("retarget %s: %s -> %s through its keypoints (%s)", cfg.node_name,
+                            cfg.robot, t, how)
             elif self.paths[t] == "latent":
-                logger.info("retarget %s: %s -> %s through the latent space (E_r of %s; no "
-                            "alignment connects the two robots)", cfg.node_name, cfg.robot, t,
-                            cfg.robot)
+                logger.info("retarget %s: %s -> %s through the latent space (E_r of %s, "
+                            "via: embedding)", cfg.node_name, cfg.robot, t, cfg.robot)
         # The optional per-frame IK polish (human source only; see RetargetConfig).
         self.ik: dict[str, Any] = {}
         self.last: dict[str, np.ndarray] = {}

@@ -3,3 +3,7 @@
 #: Retargeting methods: the latent model, the per-frame IK baseline, and IK seeded per frame
 #: by the latent model (ours; see :mod:`xcontrol.retarget.ik`).
 METHODS = ("latent", "ik", "latent+ik")
+
+#: How a robot source enters the latent space: through its own embedding E_r and E_X (the
+#: paper), or through its keypoints (FK in its body frame) and the human encoder E_h.
+ROBOT_PATHS = ("embedding", "keypoints")

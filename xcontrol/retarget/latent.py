@@ -33,6 +33,7 @@ from xcontrol.representation.features import (
     to_body_frame,
 )
 from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS, required_keypoints
+from xcontrol.retarget import ROBOT_PATHS
 from xcontrol.retarget.trajectory import JointTrajectory
 from xcontrol.robots.catalog import load_robot
 from xcontrol.robots.model import RobotModel
@@ -80,12 +81,6 @@ def human_motion_features(world_kp: np.ndarray | torch.Tensor, names: tuple[str,
     for s in present:
         flat[:, SEGMENT_SLICES[s]] = feats[s].flat()
     return flat.to(torch.float32), feats
-
-
-#: How a robot source enters the latent space: through its own embedding E_r and E_X (the
-#: paper), or through its keypoints (FK in its body frame) and the human encoder E_h, as the
-#: retarget node mirrors when the deployment's alignment connects source and target.
-ROBOT_PATHS = ("embedding", "keypoints")
 
 
 def keypoint_features(body_kp: torch.Tensor, names: tuple[str, ...],

@@ -54,8 +54,10 @@ def test_bench_train_projects_both_runs_from_timed_steps(tiny, capsys):
         r = out[key]
         assert r["steps"] == steps and r["threads"] == 1 and r["target_min"] == target
         assert 0 < r["s_per_step_p50"] <= r["s_per_step_max"]
-        expect = (r["s_per_step_p50"] * steps + r["eval_s"] * evals) / 60.0
-        assert r["projected_wall_min"] == pytest.approx(expect, rel=1e-2, abs=1e-3)
+        expect = r["s_per_step_p50"] * steps + r["eval_s"] * evals
+        # The fields are rounded (seconds per step to 1e-4, evaluation seconds to 1e-3).
+        assert r["projected_wall_s"] == pytest.approx(expect, abs=0.04)
+        assert r["projected_wall_min"] == pytest.approx(r["projected_wall_s"] / 60, abs=0.006)
         assert r["within_target"] == (r["projected_wall_min"] <= target)
     assert out["add_robot"]["robot"] == "panda"
     # Text form, train only.

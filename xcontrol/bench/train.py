@@ -62,6 +62,7 @@ def _projection(timed: dict[str, float], cfg: Any, target_min: float) -> dict[st
             "s_per_step_p50": round(timed["s_per_step_p50"], 4),
             "s_per_step_max": round(timed["s_per_step_max"], 4),
             "eval_s": round(timed["eval_s"], 3),
+            "projected_wall_s": round(wall_s, 3),
             "projected_wall_min": round(wall_s / 60.0, 2), "target_min": target_min,
             "within_target": wall_s / 60.0 <= target_min}
 

@@ -3,6 +3,7 @@ wall time from them."""
 
 from __future__ import annotations
 
+import io
 import json
 
 import pytest
@@ -14,14 +15,6 @@ from xcontrol.training.latent import train_latent
 from xcontrol.training.progress import Progress
 
 _BATCH = {"human": 48, "robot": 48, "triplets": 64, "temporal": 16}
-
-
-class _Quiet:
-    def write(self, s):
-        pass
-
-    def flush(self):
-        pass
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +32,7 @@ def tiny(tmp_path_factory):
     train_latent(TrainConfig(robots=("kinova_gen3",), steps=2, checkpoint_every=2,
                              batch=BatchConfig(**_BATCH), model=ModelConfig(hidden=32, layers=3),
                              eval=EvalConfig(every=2, poses=32)),
-                 ck, progress=Progress(2, stream=_Quiet()))
+                 ck, progress=Progress(2, stream=io.StringIO()))
     return train, adapt, ck
 
 

@@ -168,7 +168,23 @@ def test_retarget_cli_writes_and_refuses_to_overwrite(checkpoint, motion_file, t
     out2 = tmp_path / "k.npz"
     assert main(["retarget", "--motion", str(out), "--source", "tiago_dual", "--target",
                  "kinova_gen3", "--checkpoint", str(checkpoint), "--out", str(out2)]) == 0
-    assert JointTrajectory.load(out2).q.shape == (30, 7)
+    by_kp = JointTrajectory.load(out2)
+    assert by_kp.q.shape == (30, 7) and by_kp.method == "latent/keypoints"
+    rt = LatentRetargeter.from_checkpoint(checkpoint)
+    np.testing.assert_array_equal(by_kp.q, rt.robot_to("tiago_dual", traj.q, ["kinova_gen3"],
+                                                       via="keypoints")["kinova_gen3"])
+    out3 = tmp_path / "e.npz"
+    assert main(["retarget", "--motion", str(out), "--source", "tiago_dual", "--target",
+                 "kinova_gen3", "--checkpoint", str(checkpoint), "--out", str(out3),
+                 "--via", "embedding"]) == 0
+    by_er = JointTrajectory.load(out3)
+    assert by_er.method == "latent/embedding"
+    np.testing.assert_array_equal(by_er.q, rt.robot_to("tiago_dual", traj.q, ["kinova_gen3"],
+                                                       via="embedding")["kinova_gen3"])
+    assert main(["retarget", "--motion", str(motion_file), "--target", "kinova_gen3",
+                 "--checkpoint", str(checkpoint), "--out", str(tmp_path / "h.npz"),
+                 "--via", "keypoints"]) == 2
+    assert "--via applies to a robot --source" in capsys.readouterr().err
     assert main(["retarget", "--motion", str(out), "--source", "tiago_dual", "--target",
                  "kinova_gen3", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "x.npz"),
                  "--method", "ik"]) == 2

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from xcontrol.retarget import METHODS
+from xcontrol.retarget import METHODS, ROBOT_PATHS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,6 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="latent", choices=METHODS,
                    help="latent (default), ik (the per-frame IK baseline) or latent+ik (IK "
                         "seeded per frame by the latent model: slower, closer)")
+    p.add_argument("--via", choices=ROBOT_PATHS, default=None,
+                   help="with --source ROBOT: its path into the latent space, keypoints (its "
+                        "FK through E_h; default, as the retarget node mirrors) or embedding "
+                        "(its E_r, the paper's)")
     p.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
     p.add_argument("--out", required=True, type=Path, help="output trajectory .npz")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out")
@@ -41,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out.exists() and not args.force:
         raise XControlError(f"{args.out} already exists; pass --force to overwrite it")
+    if args.source == "human" and args.via is not None:
+        raise XControlError("--via applies to a robot --source, not to human motion")
     if args.source == "human":
         motion = load_motion(args.motion)
         seeds = None
@@ -67,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                                 f"not {args.method}")
         rt = LatentRetargeter.from_checkpoint(args.checkpoint,
                                               require_robots=(args.source, args.target))
-        traj = rt.retarget_trajectory(src, args.target)
+        traj = rt.retarget_trajectory(src, args.target, via=args.via or "keypoints")
     traj.save(args.out, overwrite=args.force)
     sys.stdout.write(f"wrote {args.out}: {traj.frames} frames of {traj.robot} "
                      f"({len(traj.joint_names)} joints, method {traj.method})\n")

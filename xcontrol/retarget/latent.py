@@ -184,8 +184,11 @@ class LatentRetargeter:
         return JointTrajectory(robot=target, joint_names=robot.joint_names,
                                t=motion.timestamps, q=q, source=motion.source, method="latent")
 
-    def retarget_trajectory(self, traj: JointTrajectory, target: str) -> JointTrajectory:
-        """A source robot's joint trajectory retargeted to ``target``."""
+    def retarget_trajectory(self, traj: JointTrajectory, target: str,
+                            via: str = "keypoints") -> JointTrajectory:
+        """A source robot's joint trajectory retargeted to ``target``, entering the latent
+        space ``via`` its keypoints (the default, as the retarget node mirrors) or its
+        embedding (see :meth:`robot_to`)."""
         if traj.robot not in self.model.robot_names:
             raise MotionFormatError(f"source robot {traj.robot!r} is not in the checkpoint; it has "
                                     f"{', '.join(self.model.robot_names)}")
@@ -193,10 +196,10 @@ class LatentRetargeter:
         if tuple(traj.joint_names) != src.joint_names:
             raise MotionFormatError(f"{traj.source}: joint names do not match robot "
                                     f"{traj.robot}'s profile ({', '.join(src.joint_names)})")
-        q = self.robot_to(traj.robot, traj.q, [target])[target]
+        q = self.robot_to(traj.robot, traj.q, [target], via=via)[target]
         return JointTrajectory(robot=target, joint_names=self.robots[target].joint_names,
                                t=traj.t, q=q, source=f"{traj.robot}:{traj.source}",
-                               method="latent")
+                               method=f"latent/{via}")
 
     def time_per_frame(self, flat: torch.Tensor, targets: list[str], repeats: int = 200
                        ) -> float:

@@ -29,7 +29,8 @@ class JointTrajectory:
         t: (T,) timestamps [s], increasing.
         q: (T, dof) joint positions [rad]/[m].
         source: What it was made from (a file, a generator, a goal sequence).
-        method: How (``latent``, ``ik``, ``latent+ik``, ``policy``, ``edit``).
+        method: How (``latent``, ``ik``, ``latent+ik``, ``policy``, ``edit``; from a robot
+            source ``latent/keypoints`` or ``latent/embedding``).
         extra: Extra arrays saved alongside (e.g. ``gripper`` (T,)), name -> array.
     """
 

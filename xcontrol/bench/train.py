@@ -72,14 +72,12 @@ def run(args: argparse.Namespace) -> int:
 
     from xcontrol.errors import ConfigError
     from xcontrol.model.checkpoint import load_checkpoint
-    from xcontrol.model.latent import LatentSpaceModel
-    from xcontrol.representation.features import BODY_DIM
     from xcontrol.retarget.latent import default_checkpoint
     from xcontrol.robots.catalog import load_robot
     from xcontrol.schema import build, load_yaml
     from xcontrol.training.config import AdaptConfig, load_train_config
     from xcontrol.training.data import HumanData
-    from xcontrol.training.latent import LatentTrainer, robot_spec
+    from xcontrol.training.latent import LatentTrainer, adapt_trainer, new_model
 
     if args.steps < 1 or args.warmup < 0:
         raise ConfigError(f"--steps must be >= 1 and --warmup >= 0, got {args.steps} and "
@@ -94,12 +92,8 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     robots = {n: load_robot(n) for n in cfg.robots}
-    mc = cfg.model
-    model = LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
-                             coupled=mc.coupled, hidden=mc.hidden, layers=mc.layers,
-                             embed_layers=mc.embed_layers, mask_absent=mc.mask_absent)
-    trainer = LatentTrainer(model, robots, list(cfg.robots), cfg, HumanData(cfg.human_data,
-                                                                            cfg.seed))
+    trainer = LatentTrainer(new_model(cfg, robots), robots, list(cfg.robots), cfg,
+                            HumanData(cfg.human_data, cfg.seed))
     out["train"] = {"config": str(args.config),
                     **_projection(_time_steps(trainer, args.steps, args.warmup), cfg,
                                   TARGET_TRAIN_MIN)}
@@ -109,15 +103,8 @@ def run(args: argparse.Namespace) -> int:
         if acfg.threads > 0:
             torch.set_num_threads(acfg.threads)
         ck = args.checkpoint or default_checkpoint()
-        base, _ = load_checkpoint(ck, kind="latent")
         new = load_robot(args.robot)
-        if new.name in base.robot_names:
-            base.remove_robot(new.name)
-        base.add_robot(robot_spec(new))
-        all_robots = {n: load_robot(n) for n in base.robot_names if n != new.name}
-        all_robots[new.name] = new
-        adapt = LatentTrainer(base, all_robots, [new.name], acfg,
-                              HumanData(acfg.human_data, acfg.seed), adapt=True)
+        adapt = adapt_trainer(load_checkpoint(ck, kind="latent")[0], new, acfg)
         out["add_robot"] = {"config": str(args.adapt_config), "checkpoint": str(ck),
                             "robot": new.name,
                             **_projection(_time_steps(adapt, args.steps, args.warmup), acfg,

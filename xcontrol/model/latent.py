@@ -673,7 +673,8 @@ def _mlp_steps(mlp: MLP) -> list[FusedStep]:
 
 def _stack_heads(heads: Sequence[MLP]) -> tuple[list[tuple[torch.Tensor, torch.Tensor, int]],
                                                   torch.Tensor]:
-    """Stack parallel MLPs of equal depth and hidden width for one batched product per layer.
+    """Stack parallel MLPs of equal depth and hidden width (all of one model's D_r heads) for
+    one batched product per layer.
 
     Layer ``i`` becomes ``(W, b, act)`` with ``W`` of shape ``(H, in_i, out_i)`` (transposed,
     for ``torch.baddbmm``) and ``b`` of shape ``(H, 1, out_i)``. Heads with fewer outputs than
@@ -682,8 +683,6 @@ def _stack_heads(heads: Sequence[MLP]) -> tuple[list[tuple[torch.Tensor, torch.T
     activation (the caller applies tanh and scaling).
     """
     per_head = [h.linears() for h in heads]
-    if len({len(lins) for lins in per_head}) != 1:
-        raise RobotModelError("Retargeter: target embeddings differ in depth")
     steps = []
     n_layers = len(per_head[0])
     width = max(lins[-1].out_features for lins in per_head)
@@ -698,8 +697,6 @@ def _stack_heads(heads: Sequence[MLP]) -> tuple[list[tuple[torch.Tensor, torch.T
                 b = torch.cat([b, b.new_zeros(pad)])
             ws.append(w.t())
             bs.append(b[None])
-        if len({w.shape for w in ws}) != 1:
-            raise RobotModelError("Retargeter: target embeddings differ in hidden width")
         steps.append((torch.stack(ws).contiguous(), torch.stack(bs).contiguous(),
                       ACT_NONE if last else ACT_ELU))
     pick = torch.cat([h * width + torch.arange(lins[-1].out_features)

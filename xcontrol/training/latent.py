@@ -314,6 +314,32 @@ def _run(trainer: LatentTrainer, total_steps: int, out: Path, metadata_fn, progr
     progress.close()
 
 
+def new_model(cfg: TrainConfig, robots: dict[str, RobotModel]) -> LatentSpaceModel:
+    """A randomly initialised latent model of ``cfg.model`` over ``cfg.robots`` (their
+    kinematic models in ``robots``)."""
+    mc = cfg.model
+    return LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
+                            coupled=mc.coupled, hidden=mc.hidden, layers=mc.layers,
+                            embed_layers=mc.embed_layers, mask_absent=mc.mask_absent)
+
+
+def adapt_trainer(model: LatentSpaceModel, new: RobotModel, cfg: AdaptConfig) -> LatentTrainer:
+    """Give ``model`` a fresh E_r / D_r for robot ``new`` (replacing the one it has, if any)
+    and return the trainer that fits only those (the core is frozen).
+
+    The new embedding's initial weights depend on ``cfg.seed`` alone, not on what the model
+    held before: adding a robot and replacing it give the same result.
+    """
+    if new.name in model.robot_names:
+        model.remove_robot(new.name)
+    torch.manual_seed(cfg.seed)
+    model.add_robot(robot_spec(new))
+    robots = {n: load_robot(n) for n in model.robot_names if n != new.name}
+    robots[new.name] = new
+    return LatentTrainer(model, robots, [new.name], cfg, HumanData(cfg.human_data, cfg.seed),
+                         adapt=True)
+
+
 def train_latent(cfg: TrainConfig, out: Path, *, force: bool = False, resume: bool = False,
                  progress: Progress | None = None) -> dict:
     """Train a latent space from scratch (or resume) and write the checkpoint ``out``.
@@ -343,10 +369,7 @@ def train_latent(cfg: TrainConfig, out: Path, *, force: bool = False, resume: bo
         history = list(meta.get("history", []))
         previous_wall = float(meta.get("wall_s", 0.0))
     else:
-        mc = cfg.model
-        model = LatentSpaceModel(BODY_DIM, [robot_spec(robots[n]) for n in cfg.robots],
-                                 coupled=mc.coupled, hidden=mc.hidden, layers=mc.layers,
-                                 embed_layers=mc.embed_layers, mask_absent=mc.mask_absent)
+        model = new_model(cfg, robots)
         state, history, previous_wall = None, [], 0.0
     trainer = LatentTrainer(model, robots, list(cfg.robots), cfg, human)
     if state is not None:
@@ -385,29 +408,23 @@ def add_robot(checkpoint: Path, robot: str, out: Path, cfg: AdaptConfig, *, forc
     if out.exists() and not force:
         raise CheckpointError(f"{out} already exists; pass --force to overwrite it")
     _set_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
     model, base_meta = load_checkpoint(checkpoint, kind="latent")
-    if robot in model.robot_names and not replace:
-        raise CheckpointError(f"{checkpoint} already has robot {robot!r}; pass --replace to fit "
-                              "its embedding again")
-    if replace and robot not in model.robot_names:
-        raise CheckpointError(f"--replace: {checkpoint} has no robot {robot!r} to replace; it "
-                              f"has {', '.join(model.robot_names)}")
     new = load_robot(robot)
+    name = new.name
+    if name in model.robot_names and not replace:
+        raise CheckpointError(f"{checkpoint} already has robot {name!r}; pass --replace to fit "
+                              "its embedding again")
+    if replace and name not in model.robot_names:
+        raise CheckpointError(f"--replace: {checkpoint} has no robot {name!r} to replace; it "
+                              f"has {', '.join(model.robot_names)}")
     if replace:
         if len(model.robot_names) == 1:
-            raise CheckpointError(f"--replace: {robot!r} is the only robot of {checkpoint}")
-        model.remove_robot(robot)
+            raise CheckpointError(f"--replace: {name!r} is the only robot of {checkpoint}")
         base_meta = dict(base_meta)
         base_meta["added_robots"] = [a for a in base_meta.get("added_robots", [])
-                                     if a.get("robot") != robot]
-    # The new embedding's initial weights depend on the seed alone, not on what the
-    # checkpoint held: adding and replacing give the same result.
-    torch.manual_seed(cfg.seed)
-    model.add_robot(robot_spec(new))
-    robots = {n: load_robot(n) for n in model.robot_names}
-    human = HumanData(cfg.human_data, cfg.seed)
-    trainer = LatentTrainer(model, robots, [robot], cfg, human, adapt=True)
+                                     if a.get("robot") != name]
+    trainer = adapt_trainer(model, new, cfg)
+    robots = trainer.robots
     # The frozen part of the model must not change: keep its hash.
     progress = progress or Progress(cfg.steps)
     history: list[dict] = []
@@ -418,7 +435,7 @@ def add_robot(checkpoint: Path, robot: str, out: Path, cfg: AdaptConfig, *, forc
         meta["robots"] = {n: {"profile_sha256": m.profile.sha256, "dof": m.dof,
                               "segments": list(m.segment_names)} for n, m in robots.items()}
         meta["added_robots"] = list(base_meta.get("added_robots", [])) + [{
-            "robot": robot, "config": to_dict(cfg), "steps": trainer.step_count,
+            "robot": name, "config": to_dict(cfg), "steps": trainer.step_count,
             "wall_s": round(wall, 1), "code_revision": code_revision(),
             "history": history[-20:]}]
         meta["heldout"] = trainer.evaluate()

@@ -171,7 +171,8 @@ def test_add_robot_trains_only_the_new_embedding(tmp_path):
         assert torch.equal(value, sb[key]), f"{key} changed during add-robot"
     new = [k for k in sb if k not in sa]
     assert new and all("panda" in k for k in new)
-    with pytest.raises(CheckpointError, match="already has robot .panda.; pass --replace"):
+    with pytest.raises(CheckpointError,
+                       match="already has robot .panda.; pass --replace .* or --fine-tune"):
         add_robot(out, "panda", tmp_path / "again.pt", cfg, progress=_progress(5))
     with pytest.raises(CheckpointError, match="is the input checkpoint"):
         add_robot(base, "panda", base, cfg, progress=_progress(5))
@@ -200,8 +201,54 @@ def test_replace_fits_a_robot_again_as_if_it_were_added_afresh(tmp_path):
     assert any(not torch.equal(sa[k], so[k]) for k in sa if "panda" in k)
     assert [a["robot"] for a in meta["added_robots"]] == ["panda"]
     assert meta["added_robots"][0]["config"]["steps"] == 3
-    with pytest.raises(CheckpointError, match="has no robot 'baxter' to replace"):
+    with pytest.raises(CheckpointError, match="--replace: .* has no robot 'baxter'"):
         add_robot(base, "baxter", tmp_path / "x.pt", cfg, replace=True, progress=_progress(3))
+
+
+def test_fine_tune_starts_from_the_robot_embedding_and_freezes_the_rest(tmp_path):
+    from xcontrol.model.checkpoint import save_checkpoint
+
+    base = tmp_path / "base.pt"
+    train_latent(_cfg(4), base, progress=_progress(4))
+    before = load_checkpoint(base, kind="latent")[0].state_dict()
+    out = tmp_path / "tuned.pt"
+    cfg = AdaptConfig(steps=3, lr=1e-5, batch=_BATCH, eval=EvalConfig(every=3, poses=64),
+                      loss=LossConfig(fk_consistency=1.0))
+    meta = add_robot(base, "kinova_gen3", out, cfg, fine_tune=True, progress=_progress(3))
+    after = load_checkpoint(out, kind="latent")[0].state_dict()
+    assert after.keys() == before.keys()
+    mine = [k for k in before if "kinova_gen3" in k]
+    assert mine
+    for key in before:
+        if key in mine:
+            continue
+        assert torch.equal(before[key], after[key]), f"{key} changed during --fine-tune"
+    # Trained (it moved) from the weights it had (at lr 1e-5, three Adam steps move each
+    # weight by at most 3e-5), not from a fresh initialisation.
+    assert any(not torch.equal(before[k], after[k]) for k in mine)
+    for k in mine:
+        assert (before[k] - after[k]).abs().max() <= 3.1e-5, k
+    assert [a["robot"] for a in meta["fine_tuned_robots"]] == ["kinova_gen3"]
+    assert meta["fine_tuned_robots"][0]["steps"] == 3
+    assert "added_robots" not in meta or not meta["added_robots"]
+
+    with pytest.raises(CheckpointError, match="exclude each other"):
+        add_robot(base, "kinova_gen3", tmp_path / "x.pt", cfg, fine_tune=True, replace=True,
+                  progress=_progress(3))
+    with pytest.raises(CheckpointError, match=r"--fine-tune: .*base\.pt has no robot 'panda'"):
+        add_robot(base, "panda", tmp_path / "x.pt", cfg, fine_tune=True, progress=_progress(3))
+    # A profile that changed since training is refused: the embedding was fitted to the old one.
+    model, m = load_checkpoint(base, kind="latent")
+    m = dict(m)
+    m["robots"] = dict(m["robots"])
+    m["robots"]["kinova_gen3"] = dict(m["robots"]["kinova_gen3"], profile_sha256="0" * 64)
+    stale = tmp_path / "stale.pt"
+    save_checkpoint(stale, model, kind="latent", metadata=m)
+    with pytest.raises(CheckpointError, match=r"profile of 'kinova_gen3' .* fit it again with "
+                                              r"--replace"):
+        add_robot(stale, "kinova_gen3", tmp_path / "x.pt", cfg, fine_tune=True,
+                  progress=_progress(3))
+    assert not (tmp_path / "x.pt").exists()
 
 
 def test_train_config_errors_name_file_and_key(tmp_path):

@@ -3,6 +3,7 @@
     xcontrol train --config configs/train/default.yaml --out runs/latent.pt
     xcontrol add-robot --checkpoint runs/latent.pt --robot talos --out runs/latent_talos.pt
     xcontrol add-robot --checkpoint runs/latent_talos.pt --robot talos --replace --out ...
+    xcontrol add-robot --checkpoint runs/latent_talos.pt --robot tiago_dual --fine-tune --out ...
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--replace", action="store_true",
                    help="fit the embedding of a robot the checkpoint already has again, from "
                         "scratch (e.g. after its profile changed)")
+    a.add_argument("--fine-tune", action="store_true",
+                   help="train the embedding a robot of the checkpoint already has further, "
+                        "starting from its current weights (the core stays frozen)")
     a.set_defaults(func=run_add_robot)
 
 
@@ -61,7 +65,9 @@ def run_add_robot(args: argparse.Namespace) -> int:
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     ck = args.checkpoint or default_checkpoint()
-    meta = add_robot(ck, args.robot, args.out, cfg, force=args.force, replace=args.replace)
-    sys.stdout.write(json.dumps({"checkpoint": str(args.out), "added": args.robot,
+    meta = add_robot(ck, args.robot, args.out, cfg, force=args.force, replace=args.replace,
+                     fine_tune=args.fine_tune)
+    done = "fine_tuned" if args.fine_tune else "replaced" if args.replace else "added"
+    sys.stdout.write(json.dumps({"checkpoint": str(args.out), done: args.robot,
                                  "heldout": meta["heldout"]}, indent=2) + "\n")
     return 0

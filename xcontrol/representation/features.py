@@ -204,6 +204,17 @@ def flat_features(feats: dict[str, SegmentFeatures]) -> torch.Tensor:
     return torch.cat(parts, dim=-1)
 
 
+def standing_filled(feats: dict[str, SegmentFeatures]) -> torch.Tensor:
+    """(B, BODY_DIM) float32 E_h input: the segments in ``feats``, a standing human
+    (:func:`standing_features`) in the others. How a robot's (or a partial motion's) features
+    enter the human encoder."""
+    batch = next(iter(feats.values())).quats
+    flat = _STANDING_FLAT.to(batch.dtype).repeat(batch.shape[0], 1)
+    for s, f in feats.items():
+        flat[:, SEGMENT_SLICES[s]] = f.flat().to(batch.dtype)
+    return flat.to(torch.float32)
+
+
 def human_features(world_kp: torch.Tensor | np.ndarray) -> dict[str, SegmentFeatures]:
     """All segment features of human keypoints in world coordinates (z up).
 
@@ -228,3 +239,6 @@ def standing_features() -> torch.Tensor:
            "r_knee": (0, -0.1, 0.52), "r_ankle": (0, -0.1, 0.1)}
     kp = torch.tensor([[pos[k] for k in KEYPOINTS]], dtype=torch.float64)
     return flat_features(body_features(kp))[0]
+
+
+_STANDING_FLAT = standing_features()

@@ -30,6 +30,7 @@ from xcontrol.representation.features import (
     body_features,
     human_body_frame,
     standing_features,
+    standing_filled,
     to_body_frame,
 )
 from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS, required_keypoints
@@ -96,11 +97,7 @@ def keypoint_features(body_kp: torch.Tensor, names: tuple[str, ...],
     Returns:
         (B, 42) float32.
     """
-    feats = body_features(body_kp, tuple(segments), names)
-    flat = _STANDING.to(body_kp.dtype).repeat(body_kp.shape[0], 1)
-    for s in segments:
-        flat[:, SEGMENT_SLICES[s]] = feats[s].flat().to(body_kp.dtype)
-    return flat.to(torch.float32)
+    return standing_filled(body_features(body_kp, tuple(segments), names))
 
 
 def neutral_latent(model: LatentSpaceModel) -> torch.Tensor:

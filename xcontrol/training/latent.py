@@ -323,17 +323,20 @@ def new_model(cfg: TrainConfig, robots: dict[str, RobotModel]) -> LatentSpaceMod
                             embed_layers=mc.embed_layers, mask_absent=mc.mask_absent)
 
 
-def adapt_trainer(model: LatentSpaceModel, new: RobotModel, cfg: AdaptConfig) -> LatentTrainer:
+def adapt_trainer(model: LatentSpaceModel, new: RobotModel, cfg: AdaptConfig, *,
+                  fine_tune: bool = False) -> LatentTrainer:
     """Give ``model`` a fresh E_r / D_r for robot ``new`` (replacing the one it has, if any)
     and return the trainer that fits only those (the core is frozen).
 
     The new embedding's initial weights depend on ``cfg.seed`` alone, not on what the model
-    held before: adding a robot and replacing it give the same result.
+    held before: adding a robot and replacing it give the same result. With ``fine_tune``
+    the model keeps the E_r / D_r it has for ``new`` and training starts from them.
     """
-    if new.name in model.robot_names:
-        model.remove_robot(new.name)
     torch.manual_seed(cfg.seed)
-    model.add_robot(robot_spec(new))
+    if not fine_tune:
+        if new.name in model.robot_names:
+            model.remove_robot(new.name)
+        model.add_robot(robot_spec(new))
     robots = {n: load_robot(n) for n in model.robot_names if n != new.name}
     robots[new.name] = new
     return LatentTrainer(model, robots, [new.name], cfg, HumanData(cfg.human_data, cfg.seed),
@@ -389,18 +392,23 @@ def train_latent(cfg: TrainConfig, out: Path, *, force: bool = False, resume: bo
 
 
 def add_robot(checkpoint: Path, robot: str, out: Path, cfg: AdaptConfig, *, force: bool = False,
-              replace: bool = False, progress: Progress | None = None) -> dict:
+              replace: bool = False, fine_tune: bool = False,
+              progress: Progress | None = None) -> dict:
     """Add ``robot`` to a trained latent space by training only its E_r / D_r.
 
     The core (E_h, E_X, D_X) and the other robots' embeddings are frozen and stay bit-identical.
     With ``replace``, a robot the checkpoint already has is fitted again from a fresh E_r / D_r
     (for example after its robot profile changed): the result is the same as adding it to the
-    checkpoint without it, and its earlier ``added_robots`` entry is dropped.
+    checkpoint without it, and its earlier ``added_robots`` and ``fine_tuned_robots`` entries
+    are dropped. With ``fine_tune``, training starts from the E_r / D_r the checkpoint has for
+    ``robot`` (an added robot or one trained end to end), whose profile must be unchanged; the
+    run is recorded in the metadata's ``fine_tuned_robots``.
 
     Raises:
         CheckpointError: ``out`` exists without ``force``, ``out`` is the input checkpoint, the
-            checkpoint already has ``robot`` and ``replace`` is off, or ``replace`` is on and it
-            does not have ``robot``.
+            checkpoint already has ``robot`` and neither ``replace`` nor ``fine_tune`` is on,
+            ``replace`` or ``fine_tune`` is on and it does not have ``robot``, both are on, or
+            ``fine_tune`` is on and the robot's profile differs from the checkpoint's.
     """
     checkpoint, out = Path(checkpoint), Path(out)
     if out.resolve() == checkpoint.resolve():
@@ -411,30 +419,42 @@ def add_robot(checkpoint: Path, robot: str, out: Path, cfg: AdaptConfig, *, forc
     model, base_meta = load_checkpoint(checkpoint, kind="latent")
     new = load_robot(robot)
     name = new.name
-    if name in model.robot_names and not replace:
+    if replace and fine_tune:
+        raise CheckpointError("--replace and --fine-tune exclude each other: --replace starts "
+                              "from a fresh embedding, --fine-tune from the one the checkpoint "
+                              "has")
+    flag = "--replace" if replace else "--fine-tune" if fine_tune else None
+    if name in model.robot_names and flag is None:
         raise CheckpointError(f"{checkpoint} already has robot {name!r}; pass --replace to fit "
-                              "its embedding again")
-    if replace and name not in model.robot_names:
-        raise CheckpointError(f"--replace: {checkpoint} has no robot {name!r} to replace; it "
-                              f"has {', '.join(model.robot_names)}")
+                              "its embedding again or --fine-tune to train it further")
+    if flag and name not in model.robot_names:
+        raise CheckpointError(f"{flag}: {checkpoint} has no robot {name!r}; it has "
+                              f"{', '.join(model.robot_names)}")
+    base_meta = dict(base_meta)
     if replace:
         if len(model.robot_names) == 1:
             raise CheckpointError(f"--replace: {name!r} is the only robot of {checkpoint}")
-        base_meta = dict(base_meta)
-        base_meta["added_robots"] = [a for a in base_meta.get("added_robots", [])
-                                     if a.get("robot") != name]
-    trainer = adapt_trainer(model, new, cfg)
+        for key in ("added_robots", "fine_tuned_robots"):
+            base_meta[key] = [a for a in base_meta.get(key, []) if a.get("robot") != name]
+    if fine_tune:
+        had = base_meta.get("robots", {}).get(name, {}).get("profile_sha256")
+        if had != new.profile.sha256:
+            raise CheckpointError(
+                f"--fine-tune: the profile of {name!r} ({new.profile.sha256[:12]}) is not the "
+                f"one {checkpoint} was trained with ({str(had)[:12]}); fit it again with "
+                "--replace")
+    trainer = adapt_trainer(model, new, cfg, fine_tune=fine_tune)
     robots = trainer.robots
-    # The frozen part of the model must not change: keep its hash.
     progress = progress or Progress(cfg.steps)
     history: list[dict] = []
     t_start = time.monotonic()
+    record = "fine_tuned_robots" if fine_tune else "added_robots"
 
     def meta_fn(wall: float) -> dict:
         meta = dict(base_meta)
         meta["robots"] = {n: {"profile_sha256": m.profile.sha256, "dof": m.dof,
                               "segments": list(m.segment_names)} for n, m in robots.items()}
-        meta["added_robots"] = list(base_meta.get("added_robots", [])) + [{
+        meta[record] = list(base_meta.get(record, [])) + [{
             "robot": name, "config": to_dict(cfg), "steps": trainer.step_count,
             "wall_s": round(wall, 1), "code_revision": code_revision(),
             "history": history[-20:]}]

@@ -251,6 +251,29 @@ def test_fine_tune_starts_from_the_robot_embedding_and_freezes_the_rest(tmp_path
     assert not (tmp_path / "x.pt").exists()
 
 
+def test_cli_fine_tune_writes_a_new_checkpoint_and_rejects_conflicting_flags(tmp_path, capsys):
+    import json
+
+    from xcontrol.cli import main
+
+    base = tmp_path / "base.pt"
+    train_latent(_cfg(4), base, progress=_progress(4))
+    cfg = tmp_path / "tune.yaml"
+    cfg.write_text("steps: 2\nlr: 1.0e-4\nbatch: {human: 64, robot: 64, triplets: 128, "
+                   "temporal: 16}\neval: {every: 2, poses: 32}\n")
+    out = tmp_path / "tuned.pt"
+    args = ["add-robot", "--checkpoint", str(base), "--robot", "tiago_dual", "--config",
+            str(cfg), "--out", str(out)]
+    assert main(args + ["--fine-tune"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["fine_tuned"] == "tiago_dual" and report["checkpoint"] == str(out)
+    assert load_checkpoint(out, kind="latent")[1]["fine_tuned_robots"][0]["steps"] == 2
+    assert main(args + ["--fine-tune", "--replace", "--force"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
+    assert main(args + ["--fine-tune"]) == 2
+    assert "already exists; pass --force" in capsys.readouterr().err
+
+
 def test_train_config_errors_name_file_and_key(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("robots: [tiago_dual]\nloss: {margn: 0.1}\n")

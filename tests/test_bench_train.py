@@ -52,12 +52,20 @@ def test_bench_train_projects_both_runs_from_timed_steps(tiny, capsys):
         assert r["projected_wall_s"] == pytest.approx(expect, abs=0.04)
         assert r["projected_wall_min"] == pytest.approx(r["projected_wall_s"] / 60, abs=0.006)
         assert r["within_target"] == (r["projected_wall_min"] <= target)
+        # FLOPs of a real step, and the floor they give at the measured matmul rate.
+        assert r["gflop_per_step"] > 0 and r["matmul_gflop_per_s"] > 0
+        assert r["gflop_per_s"] == pytest.approx(r["gflop_per_step"] / r["s_per_step_p50"],
+                                                 rel=0.01)
+        floor = r["gflop_per_step"] * steps / r["matmul_gflop_per_s"] / 60
+        assert r["compute_floor_min"] == pytest.approx(floor, rel=0.01)
+        assert r["floor_within_target"] == (r["compute_floor_min"] <= target)
     assert out["add_robot"]["robot"] == "panda"
     # Text form, train only.
     assert main(["bench", "train", "--config", str(train), "--steps", "1", "--warmup", "0",
                  "--no-add-robot"]) == 0
     text = capsys.readouterr().out
     assert text.startswith("train: ") and "add_robot" not in text and "x 600 steps" in text
+    assert "GFLOP/step" in text and "compute floor" in text
 
 
 def test_bench_train_names_a_missing_config(tmp_path, capsys):

@@ -134,3 +134,25 @@ def test_body_frame_needs_hips_or_shoulders():
     kp = torch.zeros(1, 2, 3)
     with pytest.raises(MotionFormatError, match="l_hip"):
         human_body_frame(kp, names=("pelvis", "neck"))
+
+
+def test_standing_filled_keeps_the_given_segments_and_stands_the_others():
+    from xcontrol.representation.features import (
+        SEGMENT_SLICES,
+        human_features,
+        standing_features,
+        standing_filled,
+    )
+    from xcontrol.human.synthetic import reaching_motion
+
+    feats = human_features(np.array(reaching_motion(1, fps=30.0, seed=2).keypoints[:5]))
+    arm = standing_filled({"RA": feats["RA"]})
+    standing = standing_features().float()
+    assert arm.shape == (5, standing.shape[0]) and arm.dtype == torch.float32
+    assert torch.equal(arm[:, SEGMENT_SLICES["RA"]], feats["RA"].flat().float())
+    others = [i for i in range(standing.shape[0])
+              if not SEGMENT_SLICES["RA"].start <= i < SEGMENT_SLICES["RA"].stop]
+    assert torch.equal(arm[:, others], standing[others].expand(5, -1))
+    assert torch.equal(standing_filled({}, 3), standing.expand(3, -1))
+    with pytest.raises(ValueError, match="no batch size"):
+        standing_filled({})

@@ -1,8 +1,8 @@
 # Fine-tuning TIAGo++'s embedding in the default latent space: training starts from the E_r / D_r
 # that `xcontrol train` gave it, and only those change (the core and the other robots stay
 # bit-identical). The base config's fk_omega 3 is one trade of limb direction for hand position
-# for every robot; this run moves TIAGo++ alone towards limb direction (fk_omega 1.5), at a
-# tenth of the learning rate the base started from (ours; README, "Default models").
+# for every robot; this run moves TIAGo++ alone towards limb direction (fk_omega 1.5), from
+# 3e-4 (the base went from 1e-3 to 1e-4) down to 3e-5 (ours; README, "Default models").
 #
 #   xcontrol add-robot --checkpoint runs/latent_talos.pt --robot tiago_dual --fine-tune \
 #       --config configs/train/fine_tune_tiago.yaml --out xcontrol/assets/latent_default.pt

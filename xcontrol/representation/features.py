@@ -204,14 +204,21 @@ def flat_features(feats: dict[str, SegmentFeatures]) -> torch.Tensor:
     return torch.cat(parts, dim=-1)
 
 
-def standing_filled(feats: dict[str, SegmentFeatures]) -> torch.Tensor:
+def standing_filled(feats: dict[str, SegmentFeatures], batch: int | None = None
+                    ) -> torch.Tensor:
     """(B, BODY_DIM) float32 E_h input: the segments in ``feats``, a standing human
     (:func:`standing_features`) in the others. How a robot's (or a partial motion's) features
-    enter the human encoder."""
-    batch = next(iter(feats.values())).quats
-    flat = _STANDING_FLAT.to(batch.dtype).repeat(batch.shape[0], 1)
+    enter the human encoder. ``batch`` gives B when ``feats`` is empty (all standing)."""
+    if feats:
+        ref = next(iter(feats.values())).quats
+        dtype, batch = ref.dtype, ref.shape[0]
+    elif batch is None:
+        raise ValueError("standing_filled: no segment features and no batch size")
+    else:
+        dtype = torch.float64
+    flat = _STANDING_FLAT.to(dtype).repeat(batch, 1)
     for s, f in feats.items():
-        flat[:, SEGMENT_SLICES[s]] = f.flat().to(batch.dtype)
+        flat[:, SEGMENT_SLICES[s]] = f.flat().to(dtype)
     return flat.to(torch.float32)
 
 

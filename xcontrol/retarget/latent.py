@@ -24,7 +24,6 @@ from xcontrol.errors import CheckpointError, MotionFormatError
 from xcontrol.human.motion import Motion
 from xcontrol.model.latent import LatentSpaceModel
 from xcontrol.representation.features import (
-    SEGMENT_SLICES,
     BODY_DIM,
     SegmentFeatures,
     body_features,
@@ -78,10 +77,7 @@ def human_motion_features(world_kp: np.ndarray | torch.Tensor, names: tuple[str,
     body = to_body_frame(kp, R, origin)
     present = [s for s in SEGMENTS if set(required_keypoints((s,))) <= set(names)]
     feats = body_features(body, tuple(present), names)
-    flat = _STANDING.to(torch.float64).repeat(kp.shape[0], 1)
-    for s in present:
-        flat[:, SEGMENT_SLICES[s]] = feats[s].flat()
-    return flat.to(torch.float32), feats
+    return standing_filled(feats, kp.shape[0]), feats
 
 
 def keypoint_features(body_kp: torch.Tensor, names: tuple[str, ...],

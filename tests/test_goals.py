@@ -32,7 +32,7 @@ def tiny(tmp_path_factory):
 
 
 def _reach(**kw):
-    step = {"reach": [0.3, -0.2, 0.0], "horizon": 1.0}
+    step = {"reach": [0.4, -0.3, -0.2], "horizon": 1.0}
     step.update(kw)
     return step
 
@@ -44,7 +44,7 @@ def test_parse_reach_and_gripper_steps_and_round_trip():
                                          {"gripper": "close", "arm": "left"}]})
     a, b = seq.steps
     assert isinstance(a, ReachStep) and isinstance(b, GripperStep)
-    assert a.target == (0.3, -0.2, 0.0) and a.frame == "body" and a.segment == "LA"
+    assert a.target == (0.4, -0.3, -0.2) and a.frame == "body" and a.segment == "LA"
     assert a.hold_s == 0.5 and a.tolerance_m == 0.02 and a.horizon_s == 1.0
     assert b.action == "close" and b.hold_s == 0.0 and seq.arms == ("LA",)
     again = parse_goal_sequence(json.loads(json.dumps(seq.to_dict())))

@@ -309,12 +309,22 @@ def test_out_of_range_targets_are_clamped_and_logged_once(caplog) -> None:
     assert rig.driver.refusals == []
 
 
-def test_teleport_jumps_are_rejected() -> None:
+def test_a_step_over_the_jump_bound_is_shortened_and_a_teleport_refused() -> None:
     rig = Rig()
+    lim = rig.limits
     rig.tick(100, q=np.full(7, 0.1))
-    jump = np.full(7, 0.1)
-    jump[3] += 1.0                                     # 1 rad within one target period
-    rig.target(jump)
+    fast = np.full(7, 0.1)
+    fast[3] += 1.0                                     # 1 rad within one target period
+    rig.target(fast)
+    rig.tick()
+    # 10 rad/s over the 0.1 s window is 7 x joint 4's limit: shortened to 3 x along the step.
+    assert rig.host.rejected["jump"] == 0 and rig.host.events["projected_jump"] == 1
+    window = rig.host.config.shield.jump_window_s
+    np.testing.assert_allclose(rig.host.target[3] - 0.1, 3.0 * lim.velocity[3] * window)
+    np.testing.assert_allclose(np.delete(rig.host.target, 3), 0.1)
+    teleport = np.full(7, 0.1)
+    teleport[0] += 5.0                                 # 50 rad/s: 36 x the limit
+    rig.target(teleport)
     rig.tick()
     assert rig.host.rejected["jump"] == 1
     # An outlier frame does not move the reference: the stream continues.
@@ -322,20 +332,45 @@ def test_teleport_jumps_are_rejected() -> None:
     assert rig.host.rejected["jump"] == 1 and rig.host.status is HostStatus.OK
 
 
-def test_workspace_box_rejects_targets_whose_end_effector_leaves_it() -> None:
+def test_after_a_hold_the_jump_reference_is_the_measured_state() -> None:
+    rig = Rig()
+    lim = rig.limits
+    rig.tick(100, q=np.full(7, 0.1))
+    rig.tick(100)                                      # no targets: STALE, holding at 0.1
+    assert rig.host.status is HostStatus.STALE
+    far = np.full(7, 0.1)
+    far[0] += 2.5                                      # far from where the robot stopped
+    rig.target(far)
+    rig.tick()
+    # Checked against the measured state (not skipped), and shortened rather than refused.
+    assert rig.host.rejected["jump"] == 0 and rig.host.events["projected_jump"] == 1
+    window = rig.host.config.shield.jump_window_s
+    measured = rig.host.last_reading.q[0]
+    assert rig.host.target[0] == pytest.approx(measured + 3.0 * lim.velocity[0] * window,
+                                               abs=1e-9)
+    assert rig.host.status is HostStatus.OK
+
+
+def test_workspace_box_projects_small_exits_and_refuses_large_ones() -> None:
     def ee_fn(q: np.ndarray) -> dict[str, np.ndarray]:
         return {"RA": q[:3].copy()}                   # a toy FK: the EE is (q1, q2, q3)
 
     box = {"RA": ((-0.5, -0.5, -0.5), (0.5, 0.5, 0.5))}
-    rig = Rig(ee_fn=ee_fn, shield=ShieldConfig(workspace=box))
+    rig = Rig(ee_fn=ee_fn, shield=ShieldConfig(workspace=box, max_projection_m=0.05))
     rig.tick(100, q=np.full(7, 0.2))
     out = np.full(7, 0.2)
     out[1] = 0.45                                      # inside
     rig.tick(5, q=out)
-    out[1] = 0.55                                      # outside the box
+    out[1] = 0.53                                      # 3 cm outside: projected back
+    rig.tick(5, q=out)
+    assert rig.host.rejected["workspace"] == 0
+    assert rig.host.events["projected_keep_out"] == 5
+    assert rig.host.target[1] == pytest.approx(0.5, abs=1e-3)
+    assert rig.host.target[1] <= 0.5
+    out[1] = 0.65                                      # 15 cm outside: refused
     rig.tick(5, q=out)
     assert rig.host.rejected["workspace"] == 5
-    assert (rig.positions[:, 1] <= 0.45 + 1e-12).all()
+    assert (rig.positions[:, 1] <= 0.5 + 1e-12).all()
     with pytest.raises(ConfigError, match="no ee_fn was given"):
         Rig(shield=ShieldConfig(workspace=box))
 
@@ -559,42 +594,6 @@ def test_host_needs_the_drivers_joints() -> None:
     drv = make_driver({"type": "mock"}, limits=other, clock=clock)
     with pytest.raises(ConfigError, match="joints"):
         DriverHost(drv, lim, clock=clock)
-
-
-def test_catalog_robot_with_its_fk_workspace() -> None:
-    catalog = pytest.importorskip("xcontrol.robots.catalog",
-                                  reason="the lead's robot catalog is not importable")
-    model = catalog.load_robot("tiago_dual")
-    boxes = {s: (tuple(b.lower), tuple(b.upper)) for s, b in model.profile.workspace.items()}
-    assert boxes, "tiago_dual's profile defines wrist workspace boxes"
-
-    def ee_fn(q: np.ndarray) -> dict[str, np.ndarray]:
-        return {s: model.ee_single(q, s) for s in boxes}
-
-    from xcontrol.control.safety import workspace_violations
-
-    rng = np.random.default_rng(0)
-    lim = model.limits
-    inside = outside = None
-    while inside is None or outside is None:
-        q = model.home + rng.uniform(-0.4, 0.4, lim.dof)
-        q = np.clip(q, lim.lower, lim.upper)
-        bad = workspace_violations(ee_fn(q), boxes)
-        if bad and outside is None:
-            outside = q
-        elif not bad and inside is None:
-            inside = q
-    rig = Rig(lim, mock={"initial_q": tuple(model.home)}, ee_fn=ee_fn,
-              shield=ShieldConfig(workspace=boxes))
-    np.testing.assert_array_equal(rig.driver.true_position, model.home)
-    rig.tick(int(3 * RATE), q=inside, every=10)
-    np.testing.assert_allclose(rig.positions[-1], inside, atol=1e-9)
-    np.testing.assert_array_equal(rig.applied[0].q, model.home)      # engaged at home
-    rig.tick(int(0.2 * RATE))                  # stale: no jump reference for the next target
-    rig.tick(10, q=outside, every=10)
-    assert rig.host.rejected["workspace"] == 1 and rig.host.rejected["jump"] == 0
-    np.testing.assert_allclose(rig.positions[-1], inside, atol=1e-9)
-    assert rig.host.status is HostStatus.STALE
 
 
 def test_repeated_ruckig_failures_brake_then_latch_the_estop() -> None:

@@ -232,7 +232,11 @@ def test_retarget_node_publishes_one_target_per_valid_pose(tiny):
     plan = RetargetPlan(cfg)
     poses = human_poses(6)
     conf = np.ones(len(KEYPOINTS))
-    expected = [plan.human_frame(p, conf, RetargetSummary()).targets for p in poses]
+    # The node sees poses 0, 1, 2, 4, 5 at least 0.1 s apart (the step bound's longest frame
+    # interval), as this replay of its own per-frame path does.
+    kept = [poses[i] for i in (0, 1, 2, 4, 5)]
+    want = [plan.human_frame(p, conf, RetargetSummary(), float(i)).targets
+            for i, p in enumerate(kept)]
     with loopback_sessions(2) as (a, b):
         got = {t: Recorder(b, KEYS.target(t), msgs.JointTarget) for t in cfg.targets}
         latents = Recorder(b, KEYS.latent("operator"), msgs.LatentPose)
@@ -255,7 +259,6 @@ def test_retarget_node_publishes_one_target_per_valid_pose(tiny):
     assert summary.published == {"tiago_dual": 5, "kinova_gen3": 5}
     assert summary.rejected == {"invalid": 1, "non_finite": 1}
     assert summary.paths == {"tiago_dual": "human", "kinova_gen3": "human"}
-    want = [expected[i] for i in (0, 1, 2, 4, 5)]
     for t in cfg.targets:
         msgs_t = got[t].snapshot()
         assert len(msgs_t) == 5

@@ -267,9 +267,10 @@ def test_goal_too_near_the_shoulder_and_outside_the_workspace(models):
     with pytest.raises(GoalError, match="nearer than the arm's smallest reach"):
         runner.validate_goal(centre, 1.0, "body")
     kinova = _runner(models, robot="kinova_gen3")
-    # Reachable but below the table: the workspace box (body x >= 0.20) rejects it ...
+    # Reachable but at the table: the table keep-out volume (within the margin and the
+    # gripper's length) rejects it ...
     below = [0.45, 0.0, 0.05]
-    with pytest.raises(GoalError, match="outside the RA workspace box"):
+    with pytest.raises(GoalError, match="inside the keep-out volume 'table'"):
         kinova.validate_goal(below, 1.0, "base")
     # ... unless the check is off.
     np.testing.assert_allclose(kinova.validate_goal(below, 1.0, "base", check_workspace=False),

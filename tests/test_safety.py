@@ -208,11 +208,14 @@ def test_shield_config_from_dict_profile_layout() -> None:
 
 
 @pytest.mark.parametrize("d, message", [
-    ({"jump_speed_factor": 0.5}, "jump_speed_factor must be a number >= 1"),
+    ({"jump_speed_factor": 0.5}, "jump_speed_factor must be in [1, 20]"),
+    ({"jump_speed_factor": 1e9}, "jump_speed_factor must be in [1, 20]"),
+    ({"teleport_factor": 2.0}, "teleport_factor must be in [jump_speed_factor"),
+    ({"max_projection_m": 5.0}, "max_projection_m must be in [0, 0.5]"),
     ({"jump_window_s": 0}, "jump_window_s must be > 0"),
     ({"jump_window_s": "fast"}, "x.yaml:shield.jump_window_s: expected a number"),
     ({"teleport": 3}, "unknown key(s) teleport; known: jump_speed_factor, jump_window_s, "
-                      "workspace"),
+                      "max_projection_m, teleport_factor, workspace"),
     ({"workspace": {"RA": {"min": [0, 0, 0], "max": [1, 1]}}}, "workspace.RA"),
     ({"workspace": {"RA": {"min": [0, 0, 0], "max": [1, -1, 1]}}}, "min < max"),
     ({"workspace": {"RA": {"lo": [0, 0, 0], "max": [1, 1, 1]}}}, "needs exactly 'min' and "

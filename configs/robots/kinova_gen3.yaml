@@ -16,7 +16,8 @@ body_frame:
   # horizontally over the table along base +x, arm raised overhead -> horizontal along base -x,
   # sideways stays sideways. Forward and down, the bulk of the human arm's workspace, lands above
   # the shoulder's height (0.285 m); only a hand more than 0.285 m behind the shoulder would map
-  # below the table, and the workspace box below forbids that.
+  # below the table: the table keep-out volume below forbids that, and the retarget node maps
+  # such a pose to the nearest one above the table.
   link: base_link
   rpy: [0.0, -1.5707963267948966, 0.0]
 
@@ -71,12 +72,22 @@ limits:
       acceleration reached in 0.1 s), a conservative teleoperation value that removes the
       position-interface jitter reported for Gen3 (ros2_kortex #328, moveit2 #3472).
 
-workspace:
-  # End-effector (flange) box in the body frame [m]; body x = height above the mounting surface,
-  # body y = base y, body z = -(base x). x >= 0.20 keeps a Robotiq 2F-85 (~0.15 m flange to
-  # fingertips) pointing straight down above the table; the reach is 0.902 m from the shoulder
-  # (0.285 m above the base), hence |y|, |z| <= 0.85; x <= 1.19 admits the candle (1.187).
-  RA: {min: [0.20, -0.85, -0.85], max: [1.19, 0.85, 0.85]}
+keep_out:
+  # Where the arm must not go, in the body frame [m] (body x = height above the mounting
+  # surface, body y = base y, body z = -(base x)). The Gen3 URDF (ros2_kortex gen3_macro.xacro)
+  # carries no collision geometry here, so the volumes come from its kinematics: the table is
+  # everything below the mounting surface (base_link z = 0), the base actuator is the column up
+  # to joint_1 (0.15643 m, URDF joint origin) with a 0.06 m half-width (an engineering value
+  # that covers the base actuator; not a vendor figure). Every box is inflated by `margin`; the checked points are the
+  # elbow, mid-forearm, flange and the gripper tip (`hand`: a Robotiq 2F-85, about 0.15 m from
+  # the flange to the fingertips). tests/test_keep_out.py checks them against the URDF.
+  margin: 0.03
+  hand: 0.15
+  volumes:
+    - {name: table, min: [-.inf, -.inf, -.inf], max: [0.0, .inf, .inf],
+       source: "the mounting surface: base_link z = 0"}
+    - {name: base, min: [0.0, -0.06, -0.06], max: [0.15643, 0.06, 0.06],
+       source: "base_link up to joint_1 (origin z 0.15643 m), half-width 0.06 m"}
 
 gripper:
   type: parallel

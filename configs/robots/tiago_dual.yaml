@@ -83,14 +83,33 @@ limits:
       No vendor value. Engineering choice: 10 x the acceleration per second (full acceleration
       in 0.1 s), a smooth teleoperation profile that does not excite the elastic drives.
 
-workspace:
-  # Wrist (tool flange) box in the body frame [m]. At torso 0.15 the top of the PMB2 base
-  # collision mesh is at z = -0.74 here (base_link 0.94 m below, mesh top 0.20 m above it), so
-  # z >= -0.60 keeps a downward-pointing Hey5 hand (~0.13 m beyond the flange) clear of it;
-  # x >= -0.20 keeps the wrists off the torso column; the y bounds let each hand cross 0.35 m past
-  # the midline for bimanual hand-overs. The reach is 0.67 m from the shoulder (arm_*_2_link).
-  LA: {min: [-0.20, -0.35, -0.60], max: [0.95, 1.05, 0.55]}
-  RA: {min: [-0.20, -1.05, -0.60], max: [0.95, 0.35, 0.55]}
+keep_out:
+  # Where the arms must not go, in the body frame (torso_lift_link at torso 0.15) [m]: the
+  # bounding boxes of the URDF's collision geometry (example-robot-data tiago_dual.urdf, meshes
+  # from tiago_description / pmb2_description), computed with the fixed joints above. Every box
+  # is inflated by `margin`; the checked points are each arm's elbow, mid-forearm, wrist flange
+  # and hand tip (`hand` beyond the flange along the forearm, a Hey5 hand). Everything else the
+  # arm reaches within its joint limits is allowed, arms hanging down and slightly behind the
+  # shoulder included. tests/test_keep_out.py checks every box against the URDF geometry.
+  margin: 0.03
+  hand: 0.13
+  volumes:
+    - {name: base, min: [-0.188, -0.250, -1.014], max: [0.312, 0.250, -0.739],
+       source: "base_link collision mesh pmb2/base/base_collision.stl, bounding box"}
+    - {name: floor, min: [-.inf, -.inf, -.inf], max: [.inf, .inf, -1.014],
+       source: "the ground: the lowest point of the base_link collision mesh (the wheels)"}
+    - {name: torso_column, min: [-0.115, -0.115, -0.745], max: [0.115, 0.115, -0.195],
+       source: "torso_fixed_column_link collision box 0.23 x 0.23 x 0.55"}
+    - {name: torso_lift, min: [-0.163, -0.167, -0.467], max: [0.117, 0.168, 0.0],
+       source: "torso_lift_link collision mesh torso_lift_collision_core.dae, bounding box"}
+    - {name: shoulder_left, min: [-0.032, 0.129, -0.285], max: [0.078, 0.240, -0.190],
+       source: "torso_lift_link collision mesh torso_lift_collision_shoulder.dae (left)"}
+    - {name: shoulder_right, min: [-0.032, -0.231, -0.285], max: [0.078, -0.120, -0.190],
+       source: "torso_lift_link collision mesh torso_lift_collision_shoulder.dae (right)"}
+    - {name: neck, min: [0.079, -0.066, -0.122], max: [0.240, 0.065, 0.0],
+       source: "torso_lift_link collision mesh torso_lift_collision_neck.dae, bounding box"}
+    - {name: head, min: [0.103, -0.130, 0.004], max: [0.295, 0.130, 0.223],
+       source: "head_1_link and head_2_link collision meshes at head 0/0, bounding box"}
 
 gripper:
   type: hand

@@ -51,11 +51,13 @@ import numpy as np
 from xcontrol.control.driver import Driver, config_from_dict
 from xcontrol.control.safety import (
     EeFn,
+    FeasibleSet,
     LimitLatch,
     ShieldConfig,
     clamp_positions,
+    feasible_fraction,
     jump_mask,
-    workspace_violations,
+    scale_step,
 )
 from xcontrol.control.smoothing import Outcome, Smoother
 from xcontrol.control.timing import Clock, CycleTimer, MonotonicClock, RateLimiter
@@ -140,6 +142,8 @@ class DriverHost:
             tests).
         ee_fn: End-effector positions of a joint vector, ``q (n,) -> {segment: (3,)}`` [m] in
             the body frame; required when ``config.shield.workspace`` has boxes.
+        feasible: The robot's feasible set (keep-out volumes from its geometry), onto which
+            targets a little outside are projected.
         on_applied: Called with every applied command.
         on_status: Called with ``(status, detail)`` whenever the status changes.
         timer_clock: The clock measuring loop cost (default: the real monotonic clock).
@@ -154,7 +158,8 @@ class DriverHost:
                  *, clock: Clock | None = None, ee_fn: EeFn | None = None,
                  on_applied: Callable[[AppliedCommand], None] | None = None,
                  on_status: Callable[[HostStatus, str], None] | None = None,
-                 timer_clock: Clock | None = None) -> None:
+                 timer_clock: Clock | None = None,
+                 feasible: FeasibleSet | None = None) -> None:
         self.config = config if config is not None else HostConfig()
         cfg = self.config
         if driver.limits.names != limits.names:
@@ -177,7 +182,21 @@ class DriverHost:
         self.smoother = Smoother(limits, self.dt)
         self.latch = LimitLatch(logger, prefix=f"[{driver.name or 'driver'}] ")
         self._jump_limit = cfg.shield.jump_speed_factor * limits.velocity
-        self._seg_names = tuple(cfg.shield.workspace)
+        self._teleport_limit = cfg.shield.teleport_factor * limits.velocity
+        if feasible is None and cfg.shield.workspace:
+            feasible = FeasibleSet(None, (), None, ee_fn, cfg.shield.workspace)
+        elif feasible is not None and cfg.shield.workspace:
+            feasible = FeasibleSet(feasible.points_fn, feasible.labels, feasible.keep_out,
+                                   ee_fn, cfg.shield.workspace)
+        #: The feasible set targets are projected onto (``None``: positions limits only).
+        self.feasible: FeasibleSet | None = feasible if feasible else None
+        #: The deepest violation a projected target had [m].
+        self.projection_max_m = 0.0
+        self._projecting = False
+        self._refusing: set[str] = set()
+        self._rx_q = np.zeros(limits.dof)
+        self._rx_t = -math.inf
+        self._rx_valid = False
 
         n = limits.dof
         self._lock = threading.Lock()
@@ -224,7 +243,8 @@ class DriverHost:
         self.events: dict[str, int] = {
             "ticks": 0, "sent": 0, "received": 0, "superseded": 0, "accepted": 0, "holds": 0,
             "estops": 0, "faults": 0, "reseeds": 0, "state_dropped": 0, "read_errors": 0,
-            "send_errors": 0, "refused": 0, "disconnects": 0, "engage_waits": 0}
+            "send_errors": 0, "refused": 0, "disconnects": 0, "engage_waits": 0,
+            "projected": 0, "projected_jump": 0, "projected_keep_out": 0}
         #: Epoch of the trajectory (see :class:`~xcontrol.control.types.AppliedCommand`).
         self.epoch = 0
         #: The last safety violation that latched the e-stop, with its (state, command) log.
@@ -489,33 +509,69 @@ class DriverHost:
 
     def _shield(self, q: np.ndarray, target: JointTarget, rx: float) -> bool:
         lim = self.limits
+        sh = self.config.shield
         clamped, hit = clamp_positions(q, lim.lower, lim.upper)
+        # The jump reference: the previous accepted target while following; after a hold (or at
+        # engage) the measured state, so a target after a hold is checked too.
         if self._tracking:
-            mask, speed = jump_mask(clamped, self._target, rx - self._target_rx, lim.velocity,
-                                    self.config.shield.jump_speed_factor,
-                                    self.config.shield.jump_window_s)
-            if mask.any():
-                self.latch.update("jump", self.names, mask, speed, self._jump_limit)
-                self._reject("jump")
+            ref, elapsed = self._target, rx - self._target_rx
+        else:
+            ref, elapsed = self._q_meas.copy(), 0.0
+        window = max(float(elapsed), sh.jump_window_s)
+        # A teleport is a jump in the incoming stream itself (bad data), judged against the
+        # previous valid target as it was received, not against what the shield made of it.
+        if self._tracking and self._rx_valid:
+            _, rx_speed = jump_mask(clamped, self._rx_q, rx - self._rx_t, lim.velocity,
+                                    sh.teleport_factor, sh.jump_window_s)
+            if np.any(rx_speed > self._teleport_limit):
+                # An outlier does not move the reference: the stream continues after it.
+                j = int(np.argmax(rx_speed / lim.velocity))
+                self._refuse("jump", f"{self.names[j]} would move {rx_speed[j]:.3f} rad/s, "
+                                     f"{rx_speed[j] / lim.velocity[j]:.1f} x its velocity limit "
+                                     f"(teleport beyond {sh.teleport_factor:g} x): refused")
                 return False
-            self.latch.update("jump", self.names, None)
-        ee_fn = self.ee_fn
-        if self._seg_names and ee_fn is not None:
+        self._rx_q[:] = clamped
+        self._rx_t = rx
+        self._rx_valid = True
+        mask, speed = jump_mask(clamped, ref, elapsed, lim.velocity, sh.jump_speed_factor,
+                                sh.jump_window_s)
+        projected: list[str] = []
+        if mask.any():
+            clamped, scale = scale_step(clamped, ref, self._jump_limit * window)
+            j = int(np.argmax(speed / lim.velocity))
+            projected.append(f"step of {self.names[j]} {speed[j] / lim.velocity[j]:.1f} x its "
+                             f"velocity limit shortened to {sh.jump_speed_factor:g} x")
+            self.events["projected_jump"] += 1
+        feasible = self.feasible
+        if feasible:
             try:
-                ee = ee_fn(clamped)
-                bad = workspace_violations(ee, self.config.shield.workspace)
+                dist, what = feasible.check(clamped)
             except Exception as e:  # noqa: BLE001 - a broken FK must not crash the loop
-                logger.error("[%s] ee_fn failed on a target, rejecting it: %s",
-                             self.driver.name, e)
-                bad = [(s, math.inf) for s in self._seg_names]
-            bad_names = {s for s, _ in bad}
-            mask = np.array([s in bad_names for s in self._seg_names])
-            dist = np.array([dict(bad).get(s, 0.0) for s in self._seg_names])
-            self.latch.update("workspace", self._seg_names, mask, dist,
-                              np.zeros(len(self._seg_names)))
-            if bad:
-                self._reject("workspace")
-                return False
+                dist, what = math.inf, f"feasibility check failed: {e}"
+            if dist > 0.0:
+                if not dist <= sh.max_projection_m:
+                    self._refuse("workspace", f"{what}: beyond the {sh.max_projection_m:.3f} m "
+                                              "that is projected, refused")
+                    return False
+                ref_dist = feasible.violation(ref)
+                if ref_dist <= 0.0:
+                    a = feasible_fraction(ref, clamped, feasible.violation)
+                    clamped = ref + a * (clamped - ref)
+                elif dist > ref_dist:
+                    clamped = ref.copy()  # the robot is already inside: never deeper
+                projected.append(f"{what}: projected onto the feasible set")
+                self.events["projected_keep_out"] += 1
+                self.projection_max_m = max(self.projection_max_m, dist)
+        self._refusing.clear()
+        if projected:
+            self.events["projected"] += 1
+            if not self._projecting:
+                logger.info("[%s] %s (logged once until targets are feasible again)",
+                            self.driver.name, "; ".join(projected))
+            self._projecting = True
+        elif self._projecting:
+            self._projecting = False
+            logger.info("[%s] targets feasible again", self.driver.name)
         self.latch.update("position", self.names, hit, q, np.where(q < lim.lower, lim.lower,
                                                                    lim.upper))
         self._target[:] = clamped
@@ -524,6 +580,14 @@ class DriverHost:
         self._target_rx = rx
         self.events["accepted"] += 1
         return True
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        """Count a refused target; log it once while the same refusal repeats."""
+        self._reject(reason)
+        if reason not in self._refusing:
+            self._refusing.add(reason)
+            self.latch.started[reason] = self.latch.started.get(reason, 0) + 1
+            logger.warning("[%s] %s (logged once while it repeats)", self.driver.name, detail)
 
     def _reseed(self) -> None:
         self.smoother.reset(self._q_meas)

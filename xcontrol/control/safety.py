@@ -7,9 +7,16 @@ Every function here is pure (arrays in, arrays or masks out) and table-tested. T
   minus the profile's margin). Community Ruckig has no position limits, so the target must be
   clamped before it reaches Ruckig; :class:`~xcontrol.control.smoothing.Smoother` also checks
   that its output never leaves the range (:func:`stop_extent_ok`).
-* :func:`jump_mask`: reject teleport-like targets whose implied speed from the previous accepted
-  target, ``|dq| / max(elapsed, jump_window_s)``, is above ``jump_speed_factor * velocity``.
-* :func:`workspace_violations`: reject a target whose end effector leaves its box.
+* :func:`jump_mask`: the implied speed of a target from the reference (the previous accepted
+  target while following, the measured state after a hold), ``|dq| / max(elapsed,
+  jump_window_s)``, against ``jump_speed_factor * velocity``. A step a little over that bound is
+  projected onto it (:func:`scale_step`: the same direction, shortened); one over
+  ``teleport_factor * velocity`` while following is refused as a teleport.
+* :class:`FeasibleSet`: the robot's keep-out volumes (from its own geometry, see
+  :mod:`xcontrol.robots.keepout`) and any workspace boxes. A target a little inside them (up to
+  ``max_projection_m``) is projected back along the way it came (:func:`feasible_fraction`);
+  deeper is refused.
+* :func:`workspace_violations`: how far an end effector is outside its box.
 
 and once per *tick* on the trajectory output:
 
@@ -41,6 +48,12 @@ REL_TOL = 1e-9
 _ROUND_ULPS = 16.0
 #: Tolerance of the braking-extent check beyond the position limits [rad] or [m].
 EXTENT_TOL = 1e-12
+#: Upper bound of ``jump_speed_factor`` [-] (beyond it the check would never fire).
+MAX_JUMP_FACTOR = 20.0
+#: Upper bound of ``max_projection_m`` [m].
+MAX_PROJECTION_M = 0.5
+#: Bisection steps of :func:`feasible_fraction` (resolution 2^-10 of the step).
+PROJECTION_ITERS = 10
 
 Box = tuple[tuple[float, float, float], tuple[float, float, float]]
 EeFn = Callable[[np.ndarray], Mapping[str, np.ndarray]]
@@ -51,22 +64,40 @@ class ShieldConfig:
     """Target checks of the safety shield.
 
     Attributes:
-        jump_speed_factor: A target is a teleport when its implied speed from the previous
-            accepted target exceeds this many times the joint's velocity limit [-].
+        jump_speed_factor: A target whose implied speed from the reference exceeds this many
+            times the joint's velocity limit is projected onto that bound (shortened along the
+            same direction) [-].
         jump_window_s: The implied speed is ``|dq| / max(elapsed, jump_window_s)`` [s]; the floor
             keeps bursts of targets received close together from looking fast.
+        teleport_factor: While following, a target over this many times the velocity limit is
+            refused as a teleport (bad data, a tracking swap) rather than projected [-].
+        max_projection_m: A target whose arm is at most this deep inside a keep-out volume (or
+            outside a workspace box) is projected back onto the feasible set; deeper is refused
+            [m].
         workspace: End-effector boxes per segment in the body frame,
             ``{"RA": ((xmin, ymin, zmin), (xmax, ymax, zmax))}`` [m]. Empty: no workspace check.
     """
 
     jump_speed_factor: float = 3.0
     jump_window_s: float = 0.1
+    teleport_factor: float = 10.0
+    max_projection_m: float = 0.05
     workspace: dict[str, Box] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.jump_speed_factor) and self.jump_speed_factor >= 1.0):
-            raise ConfigError(f"shield.jump_speed_factor must be a number >= 1, got "
-                              f"{self.jump_speed_factor}")
+        if not (np.isfinite(self.jump_speed_factor)
+                and 1.0 <= self.jump_speed_factor <= MAX_JUMP_FACTOR):
+            raise ConfigError(f"shield.jump_speed_factor must be in [1, {MAX_JUMP_FACTOR:g}] "
+                              f"[-], got {self.jump_speed_factor}")
+        if not (np.isfinite(self.teleport_factor)
+                and self.jump_speed_factor <= self.teleport_factor <= 10 * MAX_JUMP_FACTOR):
+            raise ConfigError(f"shield.teleport_factor must be in [jump_speed_factor "
+                              f"({self.jump_speed_factor:g}), {10 * MAX_JUMP_FACTOR:g}] [-], got "
+                              f"{self.teleport_factor}")
+        if not (np.isfinite(self.max_projection_m)
+                and 0.0 <= self.max_projection_m <= MAX_PROJECTION_M):
+            raise ConfigError(f"shield.max_projection_m must be in [0, {MAX_PROJECTION_M:g}] "
+                              f"[m], got {self.max_projection_m}")
         if not (np.isfinite(self.jump_window_s) and self.jump_window_s > 0.0):
             raise ConfigError(f"shield.jump_window_s must be > 0 [s], got {self.jump_window_s}")
         boxes: dict[str, Box] = {}
@@ -145,6 +176,109 @@ def jump_mask(q_new: np.ndarray, q_ref: np.ndarray, elapsed_s: float, velocity: 
     """
     speed = np.abs(q_new - q_ref) / max(float(elapsed_s), float(window_s))
     return speed > factor * velocity, speed
+
+
+def scale_step(q_new: np.ndarray, q_ref: np.ndarray, max_step: np.ndarray
+               ) -> tuple[np.ndarray, float]:
+    """Shorten the step ``q_ref -> q_new`` along its direction until every joint is within
+    ``max_step``.
+
+    Args:
+        q_new: The target, shape ``(n,)``.
+        q_ref: The reference, shape ``(n,)``.
+        max_step: Largest allowed ``|q - q_ref|`` per joint, shape ``(n,)``, > 0.
+
+    Returns:
+        ``(q, scale)``: the (possibly shortened) target and the factor applied to the step, in
+        ``(0, 1]`` (1: unchanged).
+    """
+    step = q_new - q_ref
+    ratio = float(np.max(np.abs(step) / max_step))
+    if ratio <= 1.0:
+        return q_new, 1.0
+    scale = 1.0 / ratio
+    return q_ref + scale * step, scale
+
+
+def feasible_fraction(q_from: np.ndarray, q_to: np.ndarray,
+                      violation: Callable[[np.ndarray], float],
+                      iters: int = PROJECTION_ITERS) -> float:
+    """The largest ``a`` in [0, 1] found by bisection with ``q_from + a (q_to - q_from)``
+    feasible (``violation`` 0), ``q_from`` taken as feasible.
+
+    Args:
+        q_from: A feasible pose, shape ``(n,)``.
+        q_to: The target, shape ``(n,)``.
+        violation: How far a pose is outside the feasible set [m] (0 inside).
+        iters: Bisection steps.
+
+    Returns:
+        The fraction of the step that stays feasible (1 when ``q_to`` is).
+    """
+    if violation(q_to) <= 0.0:
+        return 1.0
+    lo, hi = 0.0, 1.0
+    step = q_to - q_from
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        if violation(q_from + mid * step) <= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+class FeasibleSet:
+    """Where a robot's arms may be: outside its keep-out volumes and inside any workspace box.
+
+    Args:
+        points_fn: ``q (n,) -> points (P, 3)`` [m] in the body frame: the checked arm points
+            (:func:`xcontrol.robots.keepout.arm_points`), arm after arm.
+        point_labels: ``(P,)`` what each point is, e.g. ``"RA wrist"``.
+        keep_out: The robot's keep-out volumes (inflated by their margin).
+        ee_fn: End effectors per segment for the workspace boxes (needed with ``boxes``).
+        boxes: Workspace boxes per segment (see :class:`ShieldConfig`).
+    """
+
+    def __init__(self, points_fn: Callable[[np.ndarray], np.ndarray] | None,
+                 point_labels: tuple[str, ...], keep_out: Any,
+                 ee_fn: EeFn | None = None, boxes: Mapping[str, Box] | None = None) -> None:
+        from xcontrol.robots.keepout import penetration
+
+        self._penetration = penetration
+        self.points_fn = points_fn
+        self.labels = point_labels
+        self.keep_out = keep_out
+        self.ee_fn = ee_fn
+        self.boxes = dict(boxes or {})
+        if self.boxes and ee_fn is None:
+            raise ConfigError(f"workspace boxes ({', '.join(self.boxes)}) need an ee_fn")
+
+    def __bool__(self) -> bool:
+        return bool(self.boxes) or (self.points_fn is not None and bool(self.keep_out))
+
+    def check(self, q: np.ndarray) -> tuple[float, str]:
+        """How far ``q`` is outside the feasible set [m] (0 inside; ``inf`` for bad data) and
+        what is outside, e.g. ``"RA wrist 0.043 m inside the keep-out volume 'base'"``."""
+        worst, what = 0.0, ""
+        if self.points_fn is not None and self.keep_out:
+            pts = self.points_fn(q)
+            depth, _, box = self._penetration(pts, self.keep_out.lower, self.keep_out.upper)
+            i = int(np.argmax(depth))
+            if depth[i] > 0.0:
+                worst = float(depth[i])
+                name = self.keep_out.names[box[i]] if box[i] >= 0 else "?"
+                what = (f"{self.labels[i]} {worst:.3f} m inside the keep-out volume {name!r} "
+                        f"(margin {self.keep_out.margin_m:.3f} m)")
+        if self.boxes and self.ee_fn is not None:
+            for seg, dist in workspace_violations(self.ee_fn(q), self.boxes):
+                if dist > worst:
+                    worst, what = dist, f"{seg} end effector {dist:.3f} m outside its workspace box"
+        return worst, what
+
+    def violation(self, q: np.ndarray) -> float:
+        """:meth:`check`'s distance only [m]."""
+        return self.check(q)[0]
 
 
 def workspace_violations(ee: Mapping[str, np.ndarray],

@@ -171,7 +171,8 @@ class DriverNodeConfig:
         driver: The driver section: ``type`` plus the type's own keys.
         host: Driver host settings (rate, timeouts, shield).
         limits: Stricter limits for this run.
-        workspace: Check the end effector against the profile's workspace boxes.
+        workspace: Check the arms against the profile's feasible set: its keep-out volumes
+            (from the robot's geometry) and its workspace boxes where it has them.
         state_rate_hz: JointState publication rate [Hz].
         status_rate_hz: RobotStatus rate besides every change [Hz].
         applied_rate_hz: AppliedCommand rate besides every newly applied target [Hz].
@@ -350,19 +351,31 @@ def build_host(cfg: DriverNodeConfig, *, clock: Clock, driver: Driver | None = N
     limits = cfg.limits.apply(profile.limits)
     host_cfg = cfg.host
     ee_fn = None
-    if cfg.workspace and profile.workspace:
+    feasible = None
+    if cfg.workspace and (profile.workspace or profile.keep_out):
+        from xcontrol.control.safety import FeasibleSet
         from xcontrol.robots.catalog import load_robot
+        from xcontrol.robots.keepout import arm_points, arm_rows
 
+        model = load_robot(cfg.profile)
         boxes = dict(host_cfg.shield.workspace)
         for seg, box in profile.workspace.items():
             boxes.setdefault(seg, (tuple(box.lower), tuple(box.upper)))
         host_cfg = replace(host_cfg, shield=replace(host_cfg.shield, workspace=boxes))
-        ee_fn = _ee_function(load_robot(cfg.profile), tuple(boxes))
+        if boxes:
+            ee_fn = _ee_function(model, tuple(boxes))
+        rows, labels = arm_rows(model.keypoint_names, model.segment_names)
+        hand = profile.keep_out.hand_m
+
+        def points(q: np.ndarray) -> np.ndarray:
+            return arm_points(model.keypoints_single(q), rows, hand)
+
+        feasible = FeasibleSet(points, labels, profile.keep_out)
     if driver is None:
         driver = make_driver(cfg.driver, limits=limits, clock=clock,
                              where=f"robots.{cfg.robot}.driver")
     host = DriverHost(driver, limits, host_cfg, clock=clock, ee_fn=ee_fn,
-                      on_applied=on_applied, on_status=on_status)
+                      on_applied=on_applied, on_status=on_status, feasible=feasible)
     return host, driver
 
 

@@ -93,11 +93,17 @@ class RetargetConfig:
             with the profiles' body frames taken as aligned where it does not.
             ``"embedding"``: its own E_r (the paper's robot-to-robot path). On held-out clips
             the keypoint path is the closer one (README, robot-to-robot table).
+        consistency: Make every published target one the robot can follow
+            (:mod:`xcontrol.retarget.consistency`: null-space joints held, redundant arms on
+            their previous branch, steps within the velocity limits, keep-out volumes avoided);
+            ``false`` publishes the model's per-frame output as it is.
         threads: Torch threads (1 keeps the node on one core).
         stats_period_s: NodeStats period [s].
         alignment: The deployment's frames (filled in by the runtime from ``alignment:``).
         profiles: ``{robot: profile}`` of the deployment's robots (filled in by the runtime
             from ``robots:``); a robot not listed is its own profile.
+        velocity_scale: ``{robot: factor}``: the deployment's ``limits.velocity_scale`` of each
+            target (filled in by the runtime), so the step bound is the robot's actual one.
     """
 
     targets: tuple[str, ...]
@@ -111,10 +117,12 @@ class RetargetConfig:
     publish_latent: bool = True
     ik_iterations: int = 0
     via: str | None = None
+    consistency: bool = True
     threads: int = 1
     stats_period_s: float = 1.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     profiles: dict[str, str] = field(default_factory=dict)
+    velocity_scale: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if (self.human is None) == (self.robot is None):
@@ -164,6 +172,9 @@ class RetargetConfig:
             if self.via not in ROBOT_PATHS:
                 raise ConfigError(f"via: must be one of {', '.join(ROBOT_PATHS)}, got "
                                   f"{self.via!r}")
+        for robot, f in self.velocity_scale.items():
+            if isinstance(f, bool) or not (isinstance(f, (int, float)) and 0.0 < f <= 1.0):
+                raise ConfigError(f"velocity_scale.{robot}: must be in (0, 1], got {f!r}")
         if isinstance(self.threads, bool) or not 1 <= self.threads <= 64:
             raise ConfigError(f"threads: must be an integer in [1, 64], got {self.threads!r}")
         if not (math.isfinite(self.stats_period_s) and self.stats_period_s > 0.0):
@@ -206,14 +217,16 @@ class RetargetFrame(NamedTuple):
     """The outcome of one input frame.
 
     Attributes:
-        targets: ``{robot: q (dof,)}`` [rad]/[m] to publish.
+        targets: ``{robot: q (dof,)}`` [rad]/[m] to publish (after temporal consistency).
         latent: The source's latent, shape ``(latent_dim,)`` (a torch tensor).
         mask: Which segments the input carried, shape ``(5,)`` bool, SEGMENTS order.
+        raw: ``{robot: q (dof,)}``: the model's output before temporal consistency.
     """
 
     targets: dict[str, np.ndarray]
     latent: Any
     mask: np.ndarray
+    raw: dict[str, np.ndarray] = {}
 
 
 class RetargetPlan:
@@ -313,6 +326,17 @@ class RetargetPlan:
                 model64 = load_robot(cfg.profiles.get(t, t), dtype=torch.float64)
                 self.ik[t] = IKRetargeter(model64, omega=LATENT_IK_OMEGA,
                                           iters=cfg.ik_iterations)
+        # Temporal consistency per target (see xcontrol.retarget.consistency).
+        self.followers: dict[str, Any] = {}
+        if cfg.consistency:
+            from xcontrol.retarget.consistency import TargetFollower
+
+            for t in self.targets:
+                m = self.models[t]
+                scale = float(cfg.velocity_scale.get(t, 1.0))
+                self.followers[t] = TargetFollower(m, self.followed[t],
+                                                   np.asarray(m.limits.velocity) * scale)
+        self._last_t: float | None = None
         if cfg.robot is not None:
             src = self.models[cfg.robot]
             self.src_names = src.joint_names
@@ -322,7 +346,7 @@ class RetargetPlan:
 
     # ------------------------------------------------------------------ per frame
     def human_frame(self, keypoints: np.ndarray, confidence: np.ndarray,
-                    summary: RetargetSummary) -> RetargetFrame | None:
+                    summary: RetargetSummary, t_s: float | None = None) -> RetargetFrame | None:
         """Targets, latent and segment mask of one human pose; ``None`` (counted in
         ``summary``) when it publishes nothing.
 
@@ -330,6 +354,8 @@ class RetargetPlan:
             keypoints: (14, 3) [m] in KEYPOINTS order (world z up, or the body frame).
             confidence: (14,) per keypoint, in [0, 1].
             summary: Where rejections are counted.
+            t_s: The frame's time on the node's clock [s] (for the step bound of temporal
+                consistency; ``None``: one frame at 30 Hz after the previous).
         """
         import torch
 
@@ -357,16 +383,18 @@ class RetargetPlan:
             return None
         for t, ik in self.ik.items():
             packed[t] = self._polish(t, ik, feats, packed[t])
-        return RetargetFrame(packed, z[0], np.array([s in feats for s in SEGMENTS]))
+        targets = self._follow(packed, t_s)
+        return RetargetFrame(targets, z[0], np.array([s in feats for s in SEGMENTS]), packed)
 
-    def robot_frame(self, positions: np.ndarray, summary: RetargetSummary
-                    ) -> RetargetFrame | None:
+    def robot_frame(self, positions: np.ndarray, summary: RetargetSummary,
+                    t_s: float | None = None) -> RetargetFrame | None:
         """Targets, source latent and segment mask of one source-robot joint state, or
         ``None`` (counted in ``summary``).
 
         Args:
             positions: (dof,) the source robot's joints [rad]/[m].
             summary: Where rejections are counted.
+            t_s: The frame's time on the node's clock [s] (see :meth:`human_frame`).
         """
         import torch
 
@@ -400,7 +428,20 @@ class RetargetPlan:
                 if got is None:
                     return None
                 out.update(got)
-        return RetargetFrame(out, latent, self.mask)
+        return RetargetFrame(self._follow(out, t_s), latent, self.mask, out)
+
+    def _follow(self, packed: dict[str, np.ndarray], t_s: float | None
+                ) -> dict[str, np.ndarray]:
+        """``packed`` through each target's temporal consistency (unchanged without it)."""
+        if not self.followers:
+            return packed
+        if t_s is None:
+            dt = 1.0 / 30.0
+        else:
+            dt = 1.0 / 30.0 if self._last_t is None else t_s - self._last_t
+            self._last_t = t_s
+        return {t: (self.followers[t].step(q, dt) if t in self.followers else q)
+                for t, q in packed.items()}
 
     def _polish(self, target: str, ik: Any, feats: dict[str, Any], q: np.ndarray
                 ) -> np.ndarray:
@@ -530,13 +571,13 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
                         summary.reject("invalid")
                     else:
                         result = plan.human_frame(np.asarray(msg.keypoints),
-                                                  np.asarray(msg.confidence), summary)
+                                                  np.asarray(msg.confidence), summary, now)
                 elif msg.robot != cfg.robot or (msg.joint_names is not None and
                                                 msg.joint_names != plan.src_names) or (
                         msg.joint_names is None and msg.names_hash != plan.src_hash):
                     summary.reject("joint_names")
                 else:
-                    result = plan.robot_frame(np.asarray(msg.positions), summary)
+                    result = plan.robot_frame(np.asarray(msg.positions), summary, now)
                 if result is not None:
                     for t, q in result.targets.items():
                         targets[t].put(msgs.JointTarget(robot=t, positions=q,

@@ -77,6 +77,7 @@ from xcontrol.model.latent import LatentSpaceModel
 from xcontrol.model.mlp import fused_steps, run_fused
 from xcontrol.model.policy import CVAEPolicy
 from xcontrol.representation.skeleton import ARM_BY_SIDE, ARM_KEYPOINTS, ARM_SEGMENTS
+from xcontrol.robots.keepout import penetration
 from xcontrol.robots.model import RobotModel
 from xcontrol.robots.urdf import rpy_matrix
 
@@ -453,9 +454,16 @@ class PolicyRunner:
         self.wrist_index = robot.keypoint_names.index(names[2])
         self.arm_length = float(sum(robot.arm_lengths[self.arm]))
         self._R_base = rpy_matrix(robot.profile.body_rpy)  # p_base = R p_body
+        # Where the end effector may go: outside the profile's keep-out volumes, inflated by
+        # the hand's length as well (the hand may point any way at a goal), and inside the
+        # arm's workspace box where the profile has one.
+        ko = robot.profile.keep_out
         box = robot.profile.workspace.get(self.arm)
-        self.workspace = None if box is None else (np.asarray(box.lower, dtype=np.float64),
-                                                   np.asarray(box.upper, dtype=np.float64))
+        self.workspace = None
+        if box is not None or ko:
+            lo = [np.asarray(box.lower, dtype=np.float64)] if box is not None else []
+            self.workspace = (lo, [np.asarray(box.upper, dtype=np.float64)] if box else [],
+                              ko.lower - ko.hand_m, ko.upper + ko.hand_m, ko.names)
         self._build_fused(emb)
         self._reach: dict[bytes, tuple[np.ndarray, float, float]] = {}
 
@@ -647,11 +655,18 @@ class PolicyRunner:
                                 f"shoulder centre of {self.robot.name}, nearer than the arm's "
                                 f"smallest reach of {lo:.3f} m")
         if check_workspace and self.workspace is not None:
-            lo_b, hi_b = self.workspace
-            if np.any(p < lo_b) or np.any(p > hi_b):
-                raise GoalError(f"{where} is outside the {self.arm} workspace box of "
-                                f"{self.robot.name}: body-frame {np.round(p, 3).tolist()} not "
-                                f"in [{lo_b.tolist()}, {hi_b.tolist()}] m")
+            box_lo, box_hi, ko_lo, ko_hi, ko_names = self.workspace
+            for lo_b, hi_b in zip(box_lo, box_hi, strict=True):
+                if np.any(p < lo_b) or np.any(p > hi_b):
+                    raise GoalError(f"{where} is outside the {self.arm} workspace box of "
+                                    f"{self.robot.name}: body-frame {np.round(p, 3).tolist()} "
+                                    f"not in [{lo_b.tolist()}, {hi_b.tolist()}] m")
+            depth, _, which = penetration(p[None], ko_lo, ko_hi)
+            if depth[0] > 0.0:
+                raise GoalError(f"{where} is inside the keep-out volume "
+                                f"{ko_names[which[0]]!r} of {self.robot.name} (within its "
+                                f"margin and the hand's length): body-frame "
+                                f"{np.round(p, 3).tolist()} m")
         return p
 
     def _start(self, q_start: np.ndarray) -> np.ndarray:
@@ -883,12 +898,17 @@ class PolicyRunner:
         return None
 
     def _inside(self, ee: np.ndarray) -> bool:
-        """Whether every (n, 3) end-effector point [m] is in the arm's workspace box (body
-        frame; always true without one)."""
+        """Whether every (n, 3) end-effector point [m] (body frame) is where the end effector
+        may go: inside the arm's workspace box and outside the keep-out volumes (always true
+        without either)."""
         if self.workspace is None:
             return True
-        lo, hi = self.workspace
-        return bool(np.all((ee >= lo - 1e-9) & (ee <= hi + 1e-9)))
+        box_lo, box_hi, ko_lo, ko_hi, _ = self.workspace
+        for lo, hi in zip(box_lo, box_hi, strict=True):
+            if not np.all((ee >= lo - 1e-9) & (ee <= hi + 1e-9)):
+                return False
+        depth, _, _ = penetration(np.asarray(ee, dtype=np.float64).reshape(-1, 3), ko_lo, ko_hi)
+        return bool(np.all(depth <= 0.0))
 
     def _direct(self, q_final: torch.Tensor, q_start: torch.Tensor, steps: int,
                 goal: np.ndarray, policy_err: float) -> tuple[np.ndarray, np.ndarray] | None:

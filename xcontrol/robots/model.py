@@ -147,7 +147,7 @@ class RobotModel:
         ``A + u B + w C`` where for a revolute joint u = sin q, w = 1 - cos q (Rodrigues) and for
         a prismatic one u = q, w = 0; links hang off a node with a fixed offset."""
         anchor: dict[str, tuple[int, np.ndarray]] = {self.profile.origin_link: (-1, np.eye(4))}
-        A, B, C, parent, qidx, revolute = [], [], [], [], [], []
+        A, B, C, parent, qidx, revolute, axes = [], [], [], [], [], [], []
         for j in kept:
             pn, P = anchor[j.parent]
             O = P @ joint_origin(j)
@@ -172,6 +172,7 @@ class RobotModel:
             parent.append(pn)
             qidx.append(self.joint_names.index(j.name))
             revolute.append(j.type in ("revolute", "continuous"))
+            axes.append(axis)
         n = len(A)
         # Node n is a constant identity: the origin link, for links anchored there.
         self._fk_A = np.concatenate([np.array(A).reshape(n, 4, 4), np.eye(4)[None]])
@@ -180,6 +181,7 @@ class RobotModel:
         self._fk_qidx = np.array(qidx, dtype=np.int64)
         self._fk_rev = np.array(revolute, dtype=bool)
         self._fk_steps = [(i, p) for i, p in enumerate(parent) if p >= 0]
+        self._fk_axis = np.array(axes, dtype=np.float64).reshape(n, 3)
 
         def at(link: str) -> tuple[int, np.ndarray]:
             node, P = anchor[link]
@@ -193,6 +195,13 @@ class RobotModel:
         self._fk_kp_moved = moved
         self._fk_kp_moved_nodes = self._fk_kp_nodes[moved]
         self._fk_kp_moved_offsets = offsets[moved]
+        # Which joint nodes move each keypoint (the node it hangs off and that node's ancestors).
+        movers = np.zeros((len(kp), n), dtype=bool)
+        for k, (node, _) in enumerate(kp):
+            while 0 <= node < n:
+                movers[k, node] = True
+                node = parent[node]
+        self._fk_kp_movers = movers
         # Chain products by depth level (one batched matmul per level) when the tree is bushy
         # enough for that to beat one product per joint (humanoids; not single arms).
         depth = [0] * n
@@ -238,6 +247,36 @@ class RobotModel:
             R = world[self._fk_kp_moved_nodes, :3, :3]
             pos[self._fk_kp_moved] += np.einsum("kij,kj->ki", R, self._fk_kp_moved_offsets)
         return pos @ self._R_body
+
+    def keypoint_jacobian_single(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Keypoints of one pose and their analytic Jacobian, for the real-time path.
+
+        Args:
+            q: (dof,) joint positions [rad]/[m].
+
+        Returns:
+            ``(keypoints, jacobian)``: (K_r, 3) [m] in the body frame, as
+            :meth:`keypoints_single`; (K_r, 3, dof) d keypoint / d q [m/rad] or [m/m] in the
+            body frame (revolute joints: ``axis x (p - origin)``; prismatic: ``axis``).
+        """
+        world = self._world_single(q)
+        n = self._fk_axis.shape[0]
+        pos = world[self._fk_kp_nodes, :3, 3]
+        if self._fk_kp_moved.size:
+            R = world[self._fk_kp_moved_nodes, :3, :3]
+            pos[self._fk_kp_moved] += np.einsum("kij,kj->ki", R, self._fk_kp_moved_offsets)
+        axis_w = np.einsum("nij,nj->ni", world[:n, :3, :3], self._fk_axis)      # (n, 3)
+        origin = world[:n, :3, 3]                                               # (n, 3)
+        lever = pos[:, None, :] - origin[None]                                  # (K, n, 3)
+        col = np.where(self._fk_rev[None, :, None], np.cross(axis_w[None], lever),
+                       np.broadcast_to(axis_w[None], lever.shape))
+        col = col * self._fk_kp_movers[..., None]
+        jac = np.zeros((pos.shape[0], 3, self.dof))
+        # A joint appears once in the pruned tree; its column is the sum over its nodes.
+        np.add.at(jac, (slice(None), slice(None), self._fk_qidx),
+                  np.transpose(col, (0, 2, 1)))
+        jac = np.einsum("kdn,de->ken", jac, self._R_body)
+        return pos @ self._R_body, jac
 
     def skeleton_single(self, q: np.ndarray) -> tuple[np.ndarray, list[int]]:
         """All links of the pruned tree for drawing: ``(positions (N+1, 3) [m] body frame,

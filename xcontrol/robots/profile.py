@@ -24,6 +24,7 @@ import yaml
 
 from xcontrol.errors import RobotModelError
 from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS, segment_keypoints
+from xcontrol.robots.keepout import KeepOut, load_keep_out
 from xcontrol.robots.limits import JointLimits
 from xcontrol.robots.urdf import MOVABLE, UrdfModel, parse_urdf
 
@@ -31,7 +32,7 @@ from xcontrol.robots.urdf import MOVABLE, UrdfModel, parse_urdf
 ROBOT_PATH_ENV = "XCONTROL_ROBOT_PATH"
 
 _TOP_KEYS = {"name", "description", "urdf", "body_frame", "segments", "keypoints", "home",
-             "fixed_joints", "limits", "workspace", "gripper", "notes"}
+             "fixed_joints", "limits", "workspace", "keep_out", "gripper", "notes"}
 _LIMIT_KEYS = {"position_margin", "position_margin_source", "position_margin_per_joint", "continuous_range",
                "continuous_range_source", "velocity_scale", "velocity_source", "acceleration",
                "jerk", "overrides"}
@@ -62,6 +63,7 @@ class RobotProfile:
     fixed_joints: dict[str, float]
     limits: JointLimits
     workspace: dict[str, WorkspaceBox] = field(default_factory=dict)
+    keep_out: KeepOut = field(default_factory=KeepOut)
     gripper: dict[str, Any] | None = None
     notes: str = ""
     sha256: str = ""
@@ -299,6 +301,7 @@ def load_profile(name_or_path: str | Path) -> RobotProfile:
         name=name, path=path, description=str(raw.get("description", "")), urdf_path=urdf_path,
         origin_link=origin_link, body_rpy=body_rpy, segments=segments, keypoints=keypoints,
         home=home, fixed_joints=fixed, limits=limits, workspace=workspace,
+        keep_out=load_keep_out(raw.get("keep_out"), f"{where}: keep_out"),
         gripper=raw.get("gripper"), notes=str(raw.get("notes", "")), sha256=digest)
 
 

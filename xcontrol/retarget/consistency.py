@@ -1,0 +1,239 @@
+"""Temporal consistency: from the latent model's per-frame output to targets a robot can follow.
+
+The latent decoder maps each frame on its own. Joints the features leave free (a wrist roll that
+moves no keypoint) then sweep with every frame, redundant arms swap between solutions with the
+same keypoints (Kinova joints 1 and 3 counter-rotating near joint 2 = 0), and a fast human move
+asks for steps no servo can make. :class:`TargetFollower` turns the stream into one the robot
+can take, per target robot and frame:
+
+1. **Keypoints, on the previous branch.** A few damped Gauss-Newton iterations, started from the
+   previous published target, minimise
+
+   ``w_kp^2 |K(q) - K(q_lat)|^2 + w_step^2 |q - q_prev|^2 + w_prior^2 |q - q_lat|^2
+   + w_ko^2 sum(depth(q)^2)``
+
+   over the commanded joints: ``K`` are the keypoints of the followed segments [m] (what the
+   features see), ``q_lat`` the latent output, ``depth`` how deep each checked arm point is
+   inside a keep-out volume [m] (:mod:`xcontrol.robots.keepout`). Directions the keypoints
+   constrain follow the latent output; null-space joints stay near their previous value and drift
+   towards the latent output with the small prior (a first-order smoother with the per-frame
+   factor ``w_prior^2 / (w_step^2 + w_prior^2)``); a redundant arm stays on the branch it is on.
+   A pose the latent output puts inside a keep-out volume (a Gen3 hand behind the operator's back
+   maps below the table) is pushed to the nearest pose outside it.
+2. **Within the velocity limits.** Each followed segment's step is shortened along its
+   direction to at most ``velocity_fraction * v_max * dt`` per joint, ``dt`` the time since the
+   previous frame (at most ``max_dt_s``), and the result is clamped into the position limits.
+3. **Feasible.** If the result still has an arm point inside a keep-out volume, the step is cut
+   back to its feasible part (bisection along the step from the previous target, which was
+   feasible).
+
+The first frame has no previous target: it is the latent output pushed out of any keep-out
+volume; the driver host engages from the measured state and moves there within its limits.
+Pure numpy on one pose, no torch; about 0.2-0.5 ms per robot per frame on one core (``xcontrol
+bench retarget`` measures the whole per-frame path).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from xcontrol.errors import ConfigError
+from xcontrol.representation.skeleton import segment_keypoints
+from xcontrol.robots.keepout import arm_point_jacobian, arm_points, arm_rows, penetration
+
+#: Bisection steps cutting an infeasible step back (resolution 2^-10 of the step).
+_CUT_ITERS = 10
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConsistencyConfig:
+    """Weights and bounds of :class:`TargetFollower` (see the module docstring).
+
+    Attributes:
+        iterations: Gauss-Newton iterations per frame [-].
+        keypoint_weight: ``w_kp`` [1/m]: a 1 cm keypoint error costs 1.
+        step_weight: ``w_step`` [1/rad]: the joint-step penalty.
+        prior_weight: ``w_prior`` [1/rad]: the pull towards the latent output's joints.
+        keep_out_weight: ``w_ko`` [1/m]: the push out of keep-out volumes.
+        keep_out_slack_m: The push aims this far outside the keep-out volumes [m], so that the
+            optimum (where the push and the keypoint pull balance) lies outside the volumes the
+            driver host checks.
+        velocity_fraction: Published steps are at most this fraction of ``v_max * dt`` [-].
+        max_dt_s: Longest frame interval the step bound uses [s] (after a pause in the input
+            the target moves on at the robot's speed, not in one jump).
+    """
+
+    iterations: int = 3
+    keypoint_weight: float = 100.0
+    step_weight: float = 1.0
+    prior_weight: float = 0.25
+    keep_out_weight: float = 1000.0
+    keep_out_slack_m: float = 0.01
+    velocity_fraction: float = 0.9
+    max_dt_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.iterations, bool) or not 0 <= self.iterations <= 20:
+            raise ConfigError(f"consistency.iterations: must be an integer in [0, 20], got "
+                              f"{self.iterations!r}")
+        for key in ("keypoint_weight", "step_weight", "prior_weight", "keep_out_weight"):
+            v = getattr(self, key)
+            if not (math.isfinite(v) and 0.0 <= v <= 1e6):
+                raise ConfigError(f"consistency.{key}: must be in [0, 1e6], got {v!r}")
+        if self.step_weight + self.prior_weight <= 0.0:
+            raise ConfigError("consistency: step_weight and prior_weight cannot both be 0 (the "
+                              "null-space joints would be undetermined)")
+        if not (math.isfinite(self.keep_out_slack_m) and 0.0 <= self.keep_out_slack_m <= 0.1):
+            raise ConfigError(f"consistency.keep_out_slack_m: must be in [0, 0.1] [m], got "
+                              f"{self.keep_out_slack_m!r}")
+        if not (math.isfinite(self.velocity_fraction) and 0.0 < self.velocity_fraction <= 1.0):
+            raise ConfigError(f"consistency.velocity_fraction: must be in (0, 1], got "
+                              f"{self.velocity_fraction!r}")
+        if not (math.isfinite(self.max_dt_s) and 0.0 < self.max_dt_s <= 1.0):
+            raise ConfigError(f"consistency.max_dt_s: must be in (0, 1] [s], got "
+                              f"{self.max_dt_s!r}")
+
+
+class TargetFollower:
+    """Temporal consistency for one target robot (see the module docstring).
+
+    Args:
+        model: The robot's :class:`~xcontrol.robots.model.RobotModel`.
+        segments: The segments it follows.
+        velocity: Velocity limits per joint, shape ``(dof,)`` [rad/s] (the deployment's).
+        config: Weights and bounds.
+    """
+
+    def __init__(self, model: object, segments: Sequence[str], velocity: np.ndarray,
+                 config: ConsistencyConfig | None = None) -> None:
+        self.model = model
+        self.cfg = config if config is not None else ConsistencyConfig()
+        m = model
+        names = m.keypoint_names  # type: ignore[attr-defined]
+        self.segments = tuple(segments)
+        self.blocks = [np.arange(m.dof)[m.segment_slice(s)]  # type: ignore[attr-defined]
+                       for s in self.segments]
+        self.idx = np.sort(np.concatenate(self.blocks)) if self.blocks else np.zeros(0, int)
+        kp_rows = sorted({names.index(k) for s in self.segments for k in segment_keypoints(s)
+                          if k in names})
+        self.kp_rows = np.array(kp_rows, dtype=np.int64)
+        keep_out = m.profile.keep_out  # type: ignore[attr-defined]
+        self.keep_out = keep_out
+        slack = self.cfg.keep_out_slack_m
+        self._push_lower = keep_out.lower - slack
+        self._push_upper = keep_out.upper + slack
+        self.rows, _ = arm_rows(names, [s for s in m.segment_names  # type: ignore[attr-defined]
+                                        if s in self.segments])
+        self.lower = np.asarray(m.limits.lower, dtype=np.float64)  # type: ignore[attr-defined]
+        self.upper = np.asarray(m.limits.upper, dtype=np.float64)  # type: ignore[attr-defined]
+        v = np.asarray(velocity, dtype=np.float64)
+        if v.shape != (m.dof,) or not (np.isfinite(v).all() and (v > 0).all()):  # type: ignore
+            raise ConfigError(f"{m.name}: velocity limits must be {m.dof} positive numbers")  # type: ignore
+        self.velocity = v
+        self.prev: np.ndarray | None = None
+        #: Frames whose step was shortened to the velocity bound, and cut back for keep-out.
+        self.shortened = 0
+        self.cut = 0
+
+    def reset(self) -> None:
+        """Forget the previous target (the next frame starts afresh)."""
+        self.prev = None
+
+    # ------------------------------------------------------------------ per frame
+    def step(self, q_lat: np.ndarray, dt_s: float) -> np.ndarray:
+        """The target to publish for the latent output ``q_lat`` (dof,) [rad]/[m], ``dt_s``
+        [s] after the previous frame; returns a new (dof,) array."""
+        q_lat = np.asarray(q_lat, dtype=np.float64)
+        if self.idx.size == 0:
+            return q_lat.copy()
+        if self.prev is None:
+            q = self._solve(q_lat, q_lat, q_lat, step_weight=0.0)
+            q = np.clip(q, self.lower, self.upper)
+            self.prev = q
+            return q.copy()
+        prev = self.prev
+        dt = min(max(float(dt_s), 1e-3), self.cfg.max_dt_s)
+        bound = self.cfg.velocity_fraction * self.velocity * dt
+        lo = np.maximum(self.lower, prev - bound)
+        hi = np.minimum(self.upper, prev + bound)
+        q = self._solve(prev, q_lat, prev, step_weight=self.cfg.step_weight)
+        over = (q < lo) | (q > hi)
+        if over.any():
+            # The step box is what the robot can do in dt: project onto it (per joint), then
+            # let the joints that are not at their bound make up for the others.
+            self.shortened += 1
+            q = np.clip(q, lo, hi)
+            free = ~over
+            if free[self.idx].any():
+                q = self._solve(q, q_lat, prev, step_weight=self.cfg.step_weight,
+                                fixed=over, lower=lo, upper=hi)
+        q = np.clip(q, lo, hi)
+        if self.keep_out and self._depth(q) > 0.0:
+            # Slightly inside after the step bound: push out along the volumes' normals.
+            q = self._solve(q, q, q, step_weight=0.0, keypoints=False, lower=lo, upper=hi)
+        if self.keep_out and self._depth(q) > 0.0 and self._depth(prev) <= 0.0:
+            lo, hi, d = 0.0, 1.0, q - prev
+            for _ in range(_CUT_ITERS):
+                mid = 0.5 * (lo + hi)
+                if self._depth(prev + mid * d) > 0.0:
+                    hi = mid
+                else:
+                    lo = mid
+            q = prev + lo * d
+            self.cut += 1
+        self.prev = q
+        return q.copy()
+
+    # ------------------------------------------------------------------ internals
+    def _depth(self, q: np.ndarray) -> float:
+        kp = self.model.keypoints_single(q)  # type: ignore[attr-defined]
+        pts = arm_points(kp, self.rows, self.keep_out.hand_m)
+        depth, _, _ = penetration(pts, self.keep_out.lower, self.keep_out.upper)
+        return float(depth.max()) if depth.size else 0.0
+
+    def _solve(self, start: np.ndarray, q_lat: np.ndarray, prev: np.ndarray, *,
+               step_weight: float, keypoints: bool = True, fixed: np.ndarray | None = None,
+               lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> np.ndarray:
+        """Damped Gauss-Newton on the module docstring's objective over the commanded joints
+        (less the ``fixed`` ones), from ``start``, each iterate clamped into ``[lower, upper]``
+        (default: the position limits); ``keypoints=False``: the keep-out push alone."""
+        cfg = self.cfg
+        idx = self.idx if fixed is None else self.idx[~fixed[self.idx]]
+        lower = self.lower if lower is None else lower
+        upper = self.upper if upper is None else upper
+        q = start.copy()
+        goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
+        w_kp2 = cfg.keypoint_weight ** 2 if keypoints else 0.0
+        w_s2, w_p2 = step_weight ** 2, cfg.prior_weight ** 2
+        damp = np.eye(idx.size) * max(w_s2 + w_p2, 1e-6)
+        ko = self.keep_out
+        for _ in range(cfg.iterations):
+            kp, jac = self.model.keypoint_jacobian_single(q)  # type: ignore[attr-defined]
+            J = jac[self.kp_rows][..., idx].reshape(-1, idx.size)      # (3k, m)
+            r = (kp[self.kp_rows] - goal).reshape(-1)                  # (3k,)
+            H = w_kp2 * (J.T @ J) + damp
+            g = w_kp2 * (J.T @ r) + w_s2 * (q[idx] - prev[idx]) + w_p2 * (q[idx] - q_lat[idx])
+            if ko and self.rows:
+                pts = arm_points(kp, self.rows, ko.hand_m)
+                depth, normal, _ = penetration(pts, self._push_lower, self._push_upper)
+                inside = np.flatnonzero(depth > 0.0)
+                if inside.size:
+                    pj = arm_point_jacobian(kp, jac, self.rows, ko.hand_m)[inside][..., idx]
+                    # Residual w_ko * depth; d depth / d q = -n . J_p.
+                    Jd = -np.einsum("pd,pdm->pm", normal[inside], pj)
+                    w2 = cfg.keep_out_weight ** 2
+                    H = H + w2 * (Jd.T @ Jd)
+                    g = g + w2 * (Jd.T @ depth[inside])
+            try:
+                dq = np.linalg.solve(H, -g)
+            except np.linalg.LinAlgError:
+                break
+            if not np.isfinite(dq).all():
+                break
+            q[idx] += dq
+            q[idx] = np.clip(q[idx], lower[idx], upper[idx])
+        return q

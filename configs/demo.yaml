@@ -20,6 +20,7 @@ robots:
     host:
       rate_hz: 250                    # shared 2-core machine: 250 Hz keeps every loop on time
       command_timeout_s: 0.1          # hold 0.1 s after the last valid target (MoveIt Servo)
+      state_timeout_s: 0.1            # the real robot's joint_states arrive at 50 Hz
   kinova_gen3:
     driver:
       type: kinova_gen3

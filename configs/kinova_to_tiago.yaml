@@ -1,7 +1,9 @@
 # Robot-to-robot mirroring (the paper's hardware experiment): the Kinova Gen3's measured joint
 # state -> retarget -> the TIAGo's right arm, with the Kinova base aligned to TIAGo's right
-# shoulder. The Kinova is moved by hand (or by its own controller); nothing commands it here.
+# shoulder. The Kinova is moved by hand: its driver runs in passive mode (Kortex admittance, state
+# only, it never sends a command).
 #
+#   xcontrol up --config configs/kinova_to_tiago.yaml            (the two robots)
 #   xcontrol up --config configs/kinova_to_tiago.yaml --mock
 #
 # With --mock nothing moves the mock Kinova; publish targets to it to see the TIAGo follow
@@ -21,13 +23,13 @@ alignment:
 
 robots:
   kinova_gen3:
-    driver: {type: kinova_gen3, ip: 192.168.1.10}
+    driver: {type: kinova_gen3, ip: 192.168.1.10, servoing: passive}
     mock: {lag_s: 0.02}
     host: {rate_hz: 250}
   tiago_dual:
     driver: {type: tiago_ros2, connect: [tcp/10.68.0.1:7447], arms: [right]}
     mock: {lag_s: 0.03, latency_ticks: 2}
-    host: {rate_hz: 250}
+    host: {rate_hz: 250, state_timeout_s: 0.1}
     limits: {velocity_scale: 0.5}
 
 remote:

@@ -1,7 +1,8 @@
 # Camera -> MediaPipe Pose -> retarget through the latent space -> TIAGo-SEA, both arms.
 #
-#   xcontrol up --config configs/tiago_teleop.yaml --mock        (today: the mock TIAGo)
-#   xcontrol up --config configs/tiago_teleop.yaml               (once the tiago_ros2 backend lands)
+#   xcontrol up --config configs/tiago_teleop.yaml --mock        (the mock TIAGo)
+#   xcontrol check --config configs/tiago_teleop.yaml --connect  (reach the robot, command nothing)
+#   xcontrol up --config configs/tiago_teleop.yaml               (the robot, through its bridge)
 #
 # Stand 2-3 m in front of the camera, upper body in view. mirror: true makes the operator's
 # right arm drive the robot's right arm when facing it (a selfie-flipped image).
@@ -19,11 +20,12 @@ robots:
       connect: [tcp/10.68.0.1:7447]
       transport: bridge
       arms: [left, right]
-      robot_cmd_timeout_s: 0.5
+      robot_cmd_timeout_s: 1.0        # the JTC's cmd_timeout; above PAL's 0.6 s goal_time
     mock: {lag_s: 0.03, latency_ticks: 2}
     host:
       rate_hz: 250
       command_timeout_s: 0.1
+      state_timeout_s: 0.1            # joint_states arrive at 50 Hz: five periods
     limits:
       velocity_scale: 0.5             # half speed for a first teleoperation session
     restart: {policy: never}

@@ -12,7 +12,8 @@ from __future__ import annotations
 import importlib
 
 #: Modules holding the built-in drivers, imported by :func:`load_builtin_drivers`.
-BUILTIN_DRIVER_MODULES: tuple[str, ...] = ("xcontrol.drivers.mock",)
+BUILTIN_DRIVER_MODULES: tuple[str, ...] = ("xcontrol.drivers.mock", "xcontrol.drivers.kinova_gen3",
+                                          "xcontrol.drivers.tiago_ros2", "xcontrol.drivers.cia402")
 
 
 def load_builtin_drivers() -> None:

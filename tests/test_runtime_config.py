@@ -21,7 +21,6 @@ from xcontrol.runtime.config import (
     load_config,
     node_bus,
     parse_config,
-    planned_backends,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,21 +66,34 @@ def test_every_config_loads_and_validates_with_mock_drivers(path, tiny):
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
-def test_without_mock_the_planned_backends_stop_in_validation(path, tiny):
+def test_the_shipped_configs_validate_without_mock(path, tiny):
+    """Every backend is registered: a hardware config is checked completely (each driver is
+    built, never connected) without --mock."""
+    cfg = load_config(path, checkpoint=tiny.latent, policy=tiny.policy)
+    assert cfg.robots
+
+
+def test_a_driver_section_is_checked_against_the_robots_joints(tmp_path, tiny):
+    data = demo_dict()
+    data["robots"]["kinova_gen3"]["driver"] = {
+        "type": "cia402", "interface": "virtual", "channel": "x",
+        "joints": [{"name": "joint_1", "node_id": 1, "counts_per_rad": 1000.0}]}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(data))
     with pytest.raises(ConfigError) as e:
         load_config(path, checkpoint=tiny.latent, policy=tiny.policy)
-    text = str(e.value)
-    assert str(path) in text and "driver.type" in text
-    assert "backend is not available yet" in text and "--mock" in text
+    assert "robots.kinova_gen3.driver" in str(e.value) and "joint" in str(e.value)
 
 
 def test_the_real_driver_sections_are_validated_by_their_config_classes():
+    from xcontrol.control.driver import driver_class
+
     cfg = parse(demo_dict())
-    tiago = driver_config(cfg.robots["tiago_dual"].driver, "x")[0]
-    kinova = driver_config(cfg.robots["kinova_gen3"].driver, "x")[0]
-    assert isinstance(tiago, planned_backends()["tiago_ros2"])
+    tiago = driver_config(cfg.robots["tiago_dual"].driver, "x")
+    kinova = driver_config(cfg.robots["kinova_gen3"].driver, "x")
+    assert isinstance(tiago, driver_class("tiago_ros2").config_class)
     assert tiago.connect == ("tcp/10.68.0.1:7447",)
-    assert isinstance(kinova, planned_backends()["kinova_gen3"])
+    assert isinstance(kinova, driver_class("kinova_gen3").config_class)
     assert (kinova.ip, kinova.tcp_port, kinova.udp_port) == ("192.168.1.10", 10000, 10001)
 
 
@@ -202,7 +214,7 @@ BAD = [
     ("unknown driver type", _set(D, f"{TIAGO}.driver", {"type": "ur5e"}),
      # (other tests may register extra types in this process: match the shipped ones in order)
      r"test\.yaml: robots\.tiago_dual\.driver\.type: unknown driver type 'ur5e'; known types: "
-     r"kinova_gen3, mock, (\w+, )*tiago_ros2"),
+     r"(\w+, )*cia402, (\w+, )*kinova_gen3, (\w+, )*mock, (\w+, )*tiago_ros2"),
     ("missing driver", _drop(D, f"{TIAGO}.driver"),
      r"test\.yaml: robots\.tiago_dual: missing required key 'driver'"),
     ("bad kinova ip", _set(D, "robots.kinova_gen3.driver.ip", "192.168.1.300"),

@@ -29,7 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--source", default="human", help="human (default) or a robot name")
     r.add_argument("--method", default="latent",
                    help="comma-separated: latent, ik (the per-frame IK baseline), latent+ik "
-                        "(IK seeded per frame by the latent model); e.g. latent,ik")
+                        "(IK seeded per frame by the latent model), latent+consistency (what "
+                        "the retarget node publishes: the latent output made followable); "
+                        "e.g. latent,ik (default: latent)")
     r.add_argument("--via", default="embedding", help="a robot source's path into the latent "
                    "space: embedding (its E_r, the paper; default) or keypoints (its FK "
                    "keypoints through E_h, as mirroring with an alignment runs); "
@@ -48,6 +50,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="torch threads (1 is fastest for per-frame inference)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=run_retarget)
+    t = ev.add_parser("teleop", help="replay motion through the retarget node, driver hosts "
+                      "and mock robots on a simulated clock: does each robot follow?")
+    t.add_argument("--motion", required=True, nargs="+",
+                   help="human motion files (BVH, HumanML3D .npy, recordings), or synthetic "
+                        "(the demo's generated operator) or synthetic:SEED")
+    t.add_argument("--robots", default="tiago_dual,kinova_gen3",
+                   help="comma-separated target robots (default: tiago_dual,kinova_gen3)")
+    t.add_argument("--segments", nargs="+", default=[], metavar="ROBOT=SEGS",
+                   help="segments a robot follows, e.g. tiago_dual=LA,RA kinova_gen3=RA "
+                        "(default: every segment it has)")
+    t.add_argument("--rate", type=float, default=30.0,
+                   help="input frames per second, as a camera delivers them (default: 30)")
+    t.add_argument("--host-rate", type=float, default=250.0,
+                   help="driver host rate [Hz] (default: 250, as the shipped deployments)")
+    t.add_argument("--velocity-scale", type=float, default=1.0,
+                   help="the deployment's limits.velocity_scale for every robot (default: 1)")
+    t.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
+    t.set_defaults(func=run_teleop)
     try:
         from xcontrol.evaluation import reach as _reach
     except ImportError:  # the policy evaluation is optional until stage 2 is installed
@@ -114,6 +135,39 @@ def run_retarget(args: argparse.Namespace) -> int:
         out = {"checkpoint": str(getattr(latent, "path", "")) if latent else None,
                "results": results, "per_motion": [r.to_dict() for r in rows]}
         sys.stdout.write(json.dumps(out, indent=2) + "\n")
+    else:
+        sys.stdout.write(format_table(results) + "\n")
+    return 0
+
+
+def run_teleop(args: argparse.Namespace) -> int:
+    from xcontrol.errors import XControlError
+    from xcontrol.evaluation.teleop import evaluate_teleop, format_table, load_teleop_motion
+    from xcontrol.representation.skeleton import SEGMENTS
+
+    robots = tuple(r for r in args.robots.split(",") if r)
+    if not robots:
+        raise XControlError("--robots: name at least one robot")
+    segments: dict[str, tuple[str, ...]] = {}
+    for item in args.segments:
+        robot, sep, segs = item.partition("=")
+        names = tuple(s for s in segs.split(",") if s)
+        if not sep or robot not in robots or not names or any(s not in SEGMENTS for s in names):
+            raise XControlError(f"--segments: {item!r} must be ROBOT=SEG[,SEG] with a robot of "
+                                f"--robots ({', '.join(robots)}) and segments of "
+                                f"{', '.join(SEGMENTS)}")
+        segments[robot] = names
+    if not 0.0 < args.velocity_scale <= 1.0:
+        raise XControlError(f"--velocity-scale: must be in (0, 1], got {args.velocity_scale}")
+    results = []
+    for spec in args.motion:
+        motion = load_teleop_motion(spec)
+        results += evaluate_teleop(motion, robots, segments=segments, input_hz=args.rate,
+                                   host_hz=args.host_rate, checkpoint=args.checkpoint,
+                                   velocity_scale=args.velocity_scale)
+    if args.json:
+        sys.stdout.write(json.dumps({"results": [r.to_dict() for r in results]}, indent=1)
+                         + "\n")
     else:
         sys.stdout.write(format_table(results) + "\n")
     return 0

@@ -54,7 +54,14 @@ def run(args: argparse.Namespace) -> int:
             rt = LatentRetargeter.from_checkpoint(args.checkpoint, require_robots=(args.target,))
             traj = rt.retarget_motion(motion, args.target)
             seeds = traj.q
-        if args.method != "latent":
+        if args.method == "latent+consistency":
+            from dataclasses import replace
+
+            from xcontrol.retarget.consistency import follow_sequence
+
+            traj = replace(traj, q=follow_sequence(load_robot(args.target), traj.q, motion.fps),
+                           method=args.method)
+        elif args.method != "latent":
             robot = load_robot(args.target, dtype=torch.float64)
             _, feats = human_motion_features(motion.keypoints, motion.names,
                                              robot.segment_names, motion.source)

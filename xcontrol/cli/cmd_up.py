@@ -36,6 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_up)
     c = sub.add_parser("check", help="validate a deployment config and its wiring")
     _common(c)
+    c.add_argument("--connect", action="store_true",
+                   help="also reach each robot (or bridge, or CAN bus), read one state and say "
+                        "what was found; commands nothing")
+    c.add_argument("--timeout", type=positive_seconds, default=5.0,
+                   help="seconds to wait for each robot with --connect (default: 5)")
     c.set_defaults(func=run_check)
 
 
@@ -74,4 +79,28 @@ def run_check(args: argparse.Namespace) -> int:
             detail = f"{spec.config.source} -> {spec.config.name}"
         lines.append(f"  {spec.name:<24}{spec.kind:<10}{detail}")
     sys.stdout.write("\n".join(lines) + "\n")
-    return 0
+    if not args.connect:
+        return 0
+    return _probe_robots(cfg, args.mock, args.timeout)
+
+
+def _probe_robots(cfg: object, mock: bool, timeout_s: float) -> int:
+    """``check --connect``: each robot's driver reached, one state read; 1 if any failed."""
+    from xcontrol.control.driver import driver_class
+    from xcontrol.errors import XControlError
+    from xcontrol.robots.profile import load_profile
+    from xcontrol.runtime.config import driver_config
+
+    failed = 0
+    for robot in cfg.robots.values():  # type: ignore[attr-defined]
+        section = robot.mock if mock else robot.driver
+        kind = section["type"]
+        try:
+            limits = robot.node.limits.apply(load_profile(robot.profile).limits)
+            config = driver_config(section, f"robots.{robot.name}.driver")
+            found = driver_class(kind).probe(config, limits, timeout_s)
+            sys.stdout.write(f"  {robot.name} ({kind}): ok, {found}\n")
+        except XControlError as e:
+            failed += 1
+            sys.stdout.write(f"  {robot.name} ({kind}): NOT reached: {e}\n")
+    return 1 if failed else 0

@@ -126,6 +126,16 @@ class Driver(ABC):
     def disconnect(self) -> None:
         """Close the connection (safe to call twice)."""
 
+    @property
+    def commanded_joints(self) -> Any:
+        """Bool mask ``(n,)`` of the joints this backend commands, or ``None`` for all of them.
+
+        A backend that drives only some of the robot's joints (one arm of two) reports the
+        others at their measured positions; the host then follows the measured values there
+        instead of the target's, so the two never disagree.
+        """
+        return None
+
     def clear_fault(self) -> None:  # noqa: B027 - optional hook, deliberately a no-op here
         """Ask the backend to reset a fault it reported (backends without one do nothing)."""
 
@@ -133,6 +143,43 @@ class Driver(ABC):
         """Open (``True``) or close the gripper; drivers without one raise DriverError."""
         del open  # Unused.
         raise DriverError(f"driver {self.name!r} has no gripper")
+
+    @classmethod
+    def probe(cls, config: DriverConfig, limits: JointLimits, timeout_s: float = 5.0) -> str:
+        """Reach the robot, read one state and say what was found (``xcontrol check
+        --connect``); never commands anything. Backends override it to report more (firmware,
+        controllers, drives); this default connects, reads one state and disconnects.
+
+        Args:
+            config: The driver's config.
+            limits: The robot's joint limits.
+            timeout_s: How long to wait for the first state [s].
+
+        Returns:
+            One line for a person, e.g. ``"state read: 7 joints at [0.00, ...] rad"``.
+
+        Raises:
+            DriverError: The backend cannot be reached or sends no state within ``timeout_s``.
+        """
+        import time
+
+        driver = cls(config, limits=limits)
+        driver.connect()
+        try:
+            deadline = time.monotonic() + timeout_s
+            while True:
+                try:
+                    state = driver.read_state()
+                    break
+                except DriverError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.02)
+        finally:
+            driver.disconnect()
+        q = ", ".join(f"{x:.3f}" for x in state.q)
+        return f"state read: {limits.dof} joints at [{q}] rad" + (
+            f", backend fault: {state.fault}" if state.fault else "")
 
     def __enter__(self) -> Driver:
         self.connect()

@@ -194,6 +194,9 @@ class DriverHost:
         self.projection_max_m = 0.0
         self._projecting = False
         self._refusing: set[str] = set()
+        mask = driver.commanded_joints
+        #: Joints the backend does not drive (``None``: it drives all of them).
+        self._uncommanded = None if mask is None or np.all(mask) else ~np.asarray(mask, bool)
         self._rx_q = np.zeros(limits.dof)
         self._rx_t = -math.inf
         self._rx_valid = False
@@ -440,6 +443,8 @@ class DriverHost:
                         err = self._err
                         np.subtract(q, self.smoother.p, out=err)
                         np.abs(err, out=err)
+                        if self._uncommanded is not None:
+                            err[self._uncommanded] = 0.0  # not driven: nothing to track
                         fresh = np.count_nonzero(err <= self.config.max_tracking_error) == n
                         if not fresh and np.isfinite(q).all():
                             fresh = True
@@ -511,6 +516,11 @@ class DriverHost:
         lim = self.limits
         sh = self.config.shield
         clamped, hit = clamp_positions(q, lim.lower, lim.upper)
+        held = self._uncommanded
+        if held is not None:
+            # Joints the backend does not drive follow where they are.
+            clamped[held] = self._q_meas[held]
+            hit[held] = False
         # The jump reference: the previous accepted target while following; after a hold (or at
         # engage) the measured state, so a target after a hold is checked too.
         if self._tracking:

@@ -23,6 +23,7 @@ from xcontrol.human.motion import Motion
 from xcontrol.representation import metrics
 from xcontrol.representation.features import SegmentFeatures
 from xcontrol.retarget import METHODS, ROBOT_PATHS
+from xcontrol.retarget.consistency import follow_sequence
 from xcontrol.retarget.ik import IKRetargeter, method_omega
 from xcontrol.retarget.latent import LatentRetargeter, human_motion_features
 from xcontrol.robots.catalog import load_robot
@@ -106,7 +107,7 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
     t0 = time.perf_counter()
     if method not in METHODS:
         raise XControlError(f"unknown method {method!r}; use {', '.join(METHODS)}")
-    if method in ("latent", "latent+ik"):
+    if method in ("latent", "latent+ik", "latent+consistency"):
         if latent is None:
             raise XControlError(f"method {method} needs a checkpoint")
         # Per-frame calls, as the real-time path runs them.
@@ -118,6 +119,8 @@ def evaluate_pair(motion: Motion, source: str, target: str, method: str,
                 q[i] = latent.robot_to(source, src_q[i:i + 1], [target], via=via)[target][0]
         if method == "latent+ik":
             q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref, seeds=q)
+        elif method == "latent+consistency":
+            q = follow_sequence(tgt, q, motion.fps)
     else:
         q = IKRetargeter(tgt, omega=omega, iters=ik_iters).solve_sequence(ref)
     elapsed = time.perf_counter() - t0

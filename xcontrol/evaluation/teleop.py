@@ -26,6 +26,9 @@ Per (motion, robot) it reports:
 * ``applied_err_rms_m``: wrist distance between the command the host applied each tick and an
   ideal follower (Ruckig on the unconstrained targets, limited only by velocity, acceleration
   and jerk, no shield) [m].
+* ``applied_lag_rms_m`` / ``ideal_lag_rms_m``: how far behind the latest unconstrained target
+  the applied command and the ideal follower are, wrist distance [m]. An operator faster than
+  the robot makes both large; the first is what xcontrol adds on top of the robot's own limits.
 """
 
 from __future__ import annotations
@@ -65,6 +68,8 @@ class TeleopResult:
     wrist_err_rms_m: float
     wrist_err_p95_m: float
     applied_err_rms_m: float
+    applied_lag_rms_m: float = 0.0
+    ideal_lag_rms_m: float = 0.0
     segments: tuple[str, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict:
@@ -73,9 +78,25 @@ class TeleopResult:
         for k in ("applied_pct", "projected_pct", "held_pct"):
             d[k] = round(float(d[k]), 2)
         for k in ("max_step_over_vmax", "wrist_err_rms_m", "wrist_err_p95_m",
-                  "applied_err_rms_m"):
+                  "applied_err_rms_m", "applied_lag_rms_m", "ideal_lag_rms_m"):
             d[k] = round(float(d[k]), 4)
         return d
+
+
+def load_teleop_motion(spec: str) -> Motion:
+    """A motion file, or ``synthetic`` (the demo's generated operator: the capture node's
+    synthetic source with its defaults, 8 reaches, seed 0) or ``synthetic:SEED``."""
+    from xcontrol.human.io import load_motion
+    from xcontrol.human.synthetic import reaching_motion
+
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        _, _, seed = spec.partition(":")
+        try:
+            n = int(seed) if seed else 0
+        except ValueError as e:
+            raise XControlError(f"{spec!r}: the seed after 'synthetic:' must be an integer") from e
+        return reaching_motion(8, DEFAULT_INPUT_HZ, n)
+    return load_motion(spec)
 
 
 def _wrists(model: object, q: np.ndarray, segments: Sequence[str]) -> np.ndarray:
@@ -142,7 +163,8 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
     dt_in = 1.0 / input_hz
     ticks_per_frame = host_hz / input_hz
     stats = {r: {"targets": 0, "held": 0, "after": 0, "engaged": False, "holds0": 0,
-                 "steps": [], "werr": [], "aerr": [], "prev": None, "ideal_seeded": False}
+                 "steps": [], "werr": [], "aerr": [], "alag": [], "ilag": [], "prev": None,
+                 "raw_w": None, "ideal_seeded": False}
              for r in robots}
     tick_budget = 0.0
     seq = 0
@@ -165,9 +187,9 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
                 st["prev"] = q.copy()
                 raw = frame.raw.get(r, q)
                 if arms[r]:
+                    st["raw_w"] = _wrists(models[r], raw, arms[r])
                     st["werr"].extend(np.linalg.norm(
-                        _wrists(models[r], q, arms[r]) - _wrists(models[r], raw, arms[r]),
-                        axis=1).tolist())
+                        _wrists(models[r], q, arms[r]) - st["raw_w"], axis=1).tolist())
                 sm = ideal[r]
                 if not st["ideal_seeded"]:
                     sm.reset(hosts[r].driver.true_position)  # type: ignore[attr-defined]
@@ -190,10 +212,14 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
                     if status is not HostStatus.OK:
                         st["held"] += 1
                     if arms[r]:
-                        p = host.commanded[0]
-                        st["aerr"].extend(np.linalg.norm(
-                            _wrists(models[r], p, arms[r])
-                            - _wrists(models[r], ideal[r].p, arms[r]), axis=1).tolist())
+                        applied = _wrists(models[r], host.commanded[0], arms[r])
+                        best = _wrists(models[r], ideal[r].p, arms[r])
+                        st["aerr"].extend(np.linalg.norm(applied - best, axis=1).tolist())
+                        if st["raw_w"] is not None:
+                            st["alag"].extend(np.linalg.norm(applied - st["raw_w"],
+                                                             axis=1).tolist())
+                            st["ilag"].extend(np.linalg.norm(best - st["raw_w"],
+                                                             axis=1).tolist())
             clock.advance(1.0 / host_hz)
     results = []
     for r in robots:
@@ -201,8 +227,8 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
         n = max(st["targets"], 1)
         counters = host.counters()
         projected = counters.get("projected", 0)
-        werr = np.asarray(st["werr"]) if st["werr"] else np.zeros(1)
-        aerr = np.asarray(st["aerr"]) if st["aerr"] else np.zeros(1)
+        werr, aerr, alag, ilag = (np.asarray(st[k]) if st[k] else np.zeros(1)
+                                  for k in ("werr", "aerr", "alag", "ilag"))
         results.append(TeleopResult(
             motion=motion.source, robot=r, targets=st["targets"],
             applied_pct=100.0 * counters["accepted"] / n,
@@ -214,6 +240,8 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
             wrist_err_rms_m=float(np.sqrt(np.mean(werr ** 2))),
             wrist_err_p95_m=float(np.percentile(werr, 95)),
             applied_err_rms_m=float(np.sqrt(np.mean(aerr ** 2))),
+            applied_lag_rms_m=float(np.sqrt(np.mean(alag ** 2))),
+            ideal_lag_rms_m=float(np.sqrt(np.mean(ilag ** 2))),
             segments=followed[r]))
     return results
 
@@ -221,7 +249,8 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
 def format_table(results: Sequence[TeleopResult]) -> str:
     """The results as an aligned text table (one row per motion and robot)."""
     head = ("motion", "robot", "targets", "applied %", "projected %", "refused", "STALE",
-            "held %", "step/vmax", "wrist rms m", "wrist p95 m", "applied rms m")
+            "held %", "step/vmax", "wrist rms m", "wrist p95 m", "applied rms m",
+            "lag m (ideal)")
     rows = [head]
     for r in results:
         refused = ", ".join(f"{k} {v}" for k, v in sorted(r.refused.items())) or "-"
@@ -229,7 +258,8 @@ def format_table(results: Sequence[TeleopResult]) -> str:
                      str(r.targets), f"{r.applied_pct:.1f}", f"{r.projected_pct:.1f}", refused,
                      str(r.stale_holds), f"{r.held_pct:.1f}", f"{r.max_step_over_vmax:.2f}",
                      f"{r.wrist_err_rms_m:.4f}", f"{r.wrist_err_p95_m:.4f}",
-                     f"{r.applied_err_rms_m:.4f}"))
+                     f"{r.applied_err_rms_m:.4f}",
+                     f"{r.applied_lag_rms_m:.3f} ({r.ideal_lag_rms_m:.3f})"))
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True))
                      for row in rows)

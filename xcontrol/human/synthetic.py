@@ -47,6 +47,15 @@ from xcontrol.errors import MotionFormatError
 from xcontrol.human.motion import Motion
 from xcontrol.representation.skeleton import KEYPOINTS
 
+#: Peak wrist speed of the generated reaching motions by default [m/s]: an engineering choice,
+#: a deliberate reach that the shipped robots follow within their velocity limits.
+DEFAULT_MAX_WRIST_SPEED = 0.8
+#: Peak speed of a minimum-jerk move over its mean speed (15/8).
+_MIN_JERK_PEAK = 1.875
+#: Keypoint rows of the (left, right) wrists and shoulders.
+_WRISTS = [KEYPOINTS.index("l_wrist"), KEYPOINTS.index("r_wrist")]
+_SHOULDERS = [KEYPOINTS.index("l_shoulder"), KEYPOINTS.index("r_shoulder")]
+
 logger = logging.getLogger(__name__)
 
 #: Joint angle names, the columns of an (n, 19) angle array [rad].
@@ -581,11 +590,13 @@ class HumanPoseGenerator:
     def reaching_motion(self, n_reaches: int, fps: float, *,
                         move_s: tuple[float, float] = (0.7, 1.6),
                         hold_s: tuple[float, float] = (0.2, 0.8),
-                        straight_paths: bool = True) -> Motion:
+                        straight_paths: bool = True,
+                        max_wrist_speed: float | None = DEFAULT_MAX_WRIST_SPEED) -> Motion:
         """One subject making ``n_reaches`` reaches in a row, as one continuous world motion.
 
         Each reach starts where the previous one ended, moves for a random time in ``move_s``
-        and holds for a random time in ``hold_s``. The subject stands facing +x with the pelvis
+        (lengthened where needed so that neither wrist peaks above ``max_wrist_speed``) and
+        holds for a random time in ``hold_s``. The subject stands facing +x with the pelvis
         above the origin at standing height (ankles 8 cm above z = 0 with straight legs).
 
         Args:
@@ -594,6 +605,9 @@ class HumanPoseGenerator:
             move_s: Range of the move durations [s].
             hold_s: Range of the hold durations [s].
             straight_paths: Use straight-line wrist paths where possible.
+            max_wrist_speed: Peak wrist speed relative to the shoulder [m/s] of a straight
+                minimum-jerk reach (1.875 x distance / duration); ``None``: no bound. The
+                default is a calm, deliberate reach that the shipped robots can follow.
 
         Returns:
             The motion, all 14 keypoints, in world z-up metres.
@@ -609,6 +623,14 @@ class HumanPoseGenerator:
         poses, _ = self._valid_angles(np.repeat(lengths, n_reaches + 1, axis=0), reach=True)
         move = self._rng.uniform(*move_s, n_reaches)
         hold = self._rng.uniform(*hold_s, n_reaches)
+        if max_wrist_speed is not None:
+            if not (math.isfinite(max_wrist_speed) and max_wrist_speed > 0.0):
+                raise MotionFormatError(f"synthetic: max_wrist_speed {max_wrist_speed} must be "
+                                        "finite and > 0 [m/s]")
+            kp = forward_kinematics(poses, np.repeat(lengths, n_reaches + 1, axis=0))
+            rel = kp[:, _WRISTS] - kp[:, _SHOULDERS]                       # (n + 1, 2, 3)
+            dist = np.linalg.norm(np.diff(rel, axis=0), axis=2).max(axis=1)  # (n,)
+            move = np.maximum(move, _MIN_JERK_PEAK * dist / max_wrist_speed)
         starts = np.concatenate([[0.0], np.cumsum(move + hold)])
         total = starts[-1]
         ts = np.arange(int(math.floor(total * fps + 1e-9)) + 1, dtype=np.float64) / fps

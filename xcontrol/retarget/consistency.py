@@ -93,8 +93,8 @@ class ConsistencyConfig:
         if not (math.isfinite(self.velocity_fraction) and 0.0 < self.velocity_fraction <= 1.0):
             raise ConfigError(f"consistency.velocity_fraction: must be in (0, 1], got "
                               f"{self.velocity_fraction!r}")
-        if not (math.isfinite(self.max_dt_s) and 0.0 < self.max_dt_s <= 1.0):
-            raise ConfigError(f"consistency.max_dt_s: must be in (0, 1] [s], got "
+        if not (math.isfinite(self.max_dt_s) and 0.0 < self.max_dt_s <= 10.0):
+            raise ConfigError(f"consistency.max_dt_s: must be in (0, 10] [s], got "
                               f"{self.max_dt_s!r}")
 
 
@@ -237,3 +237,35 @@ class TargetFollower:
             q[idx] += dq
             q[idx] = np.clip(q[idx], lower[idx], upper[idx])
         return q
+
+
+def follow_sequence(model: object, q: np.ndarray, fps: float,
+                    segments: Sequence[str] | None = None,
+                    velocity: np.ndarray | None = None,
+                    config: ConsistencyConfig | None = None) -> np.ndarray:
+    """A whole trajectory through :class:`TargetFollower`, as the retarget node would publish
+    it at the motion's frame rate.
+
+    Args:
+        model: The robot's model.
+        q: Per-frame model output, shape ``(T, dof)`` [rad]/[m].
+        fps: Frame rate [1/s].
+        segments: Segments followed (default: all the robot has).
+        velocity: Velocity limits ``(dof,)`` [rad/s] (default: the profile's).
+        config: Weights and bounds.
+
+    Returns:
+        Shape ``(T, dof)``.
+    """
+    if not (math.isfinite(fps) and fps > 0.0):
+        raise ConfigError(f"frame rate must be finite and > 0, got {fps}")
+    segs = tuple(segments) if segments is not None else model.segment_names  # type: ignore
+    vel = velocity if velocity is not None else np.asarray(model.limits.velocity)  # type: ignore
+    cfg = config if config is not None else ConsistencyConfig()
+    if 1.0 / fps > cfg.max_dt_s:   # a slow motion's frames are no pauses
+        from dataclasses import replace
+
+        cfg = replace(cfg, max_dt_s=1.0 / fps)
+    follower = TargetFollower(model, segs, vel, cfg)
+    q = np.asarray(q, dtype=np.float64)
+    return np.stack([follower.step(row, 1.0 / fps) for row in q]) if len(q) else q.copy()

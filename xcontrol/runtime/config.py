@@ -332,56 +332,36 @@ def node_bus(bus: Any) -> Any:
 
 
 # ----------------------------------------------------------------------------------- drivers
-def planned_backends() -> dict[str, type]:
-    """Driver types whose config exists but whose backend comes in a later issue.
-
-    ``xcontrol check`` validates their sections with these config classes; ``xcontrol up`` runs
-    them only with ``--mock``. A type registered with
-    :func:`~xcontrol.control.driver.register_driver` takes precedence.
-    """
-    from xcontrol.drivers.kinova_gen3.config_kinova_gen3 import KinovaGen3Config
-    from xcontrol.drivers.tiago_ros2.config_tiago_ros2 import TiagoRos2Config
-
-    return {"kinova_gen3": KinovaGen3Config, "tiago_ros2": TiagoRos2Config}
-
-
-def driver_config(section: Mapping[str, Any], where: str) -> tuple[Any, bool]:
-    """Validate a driver section with its type's config class.
+def driver_config(section: Mapping[str, Any], where: str) -> Any:
+    """Validate a driver section with its registered type's config class.
 
     Args:
         section: The ``driver:`` mapping (``type`` plus the type's keys).
         where: File and key, for messages.
 
     Returns:
-        ``(config, available)``: the config instance and whether a backend is registered.
+        The driver's config instance.
 
     Raises:
         ConfigError: A missing or unknown type (listing the known ones) or a field the type's
             config rejects.
     """
-    from xcontrol.control.driver import registered_drivers
+    from xcontrol.control.driver import driver_class, registered_drivers
 
     if not isinstance(section, Mapping):
         raise ConfigError(f"{where}: expected a mapping with a 'type' key, got {section!r}")
-    planned = planned_backends()
-    known = sorted(set(registered_drivers()) | set(planned))
+    known = registered_drivers()
     type_name = section.get("type")
     if not isinstance(type_name, str):
         raise ConfigError(f"{where}.type: missing or not a string ({type_name!r}); known types: "
                           f"{', '.join(known)}")
-    registered = type_name in registered_drivers()
-    if registered:
-        from xcontrol.control.driver import driver_class
-
-        config_class = driver_class(type_name, where).config_class
-    elif type_name in planned:
-        config_class = planned[type_name]
-    else:
+    if type_name not in known:
         raise ConfigError(f"{where}.type: unknown driver type {type_name!r}; known types: "
                           f"{', '.join(known)}")
+    config_class = driver_class(type_name, where).config_class
     rest = {k: v for k, v in section.items() if k != "type"}
     try:
-        return config_class.from_dict(rest, where=where), registered
+        return config_class.from_dict(rest, where=where)
     except XControlError as e:
         raise _prefixed(e, where) from e
 
@@ -628,14 +608,17 @@ def _resources(cfg: RuntimeConfig, mock: bool) -> list[str]:
     for robot in cfg.robots.values():
         at = f"{src}: robots.{robot.name}.driver"
         try:
-            _, available = driver_config(robot.driver, at)
-        except ConfigError as e:
-            errors.append(str(e))
-            continue
-        if not available and not mock:
-            errors.append(f"{at}.type: the {robot.driver['type']!r} backend is not available yet "
-                          "(its config is valid; the driver comes with the hardware issue); run "
-                          "with --mock to use the mock driver")
+            driver_config(robot.driver, at)
+            if not mock:
+                # Build the driver (never connected here: no network, no bus) so that what
+                # only the driver can check against the robot's joints is checked now.
+                from xcontrol.control.driver import make_driver
+                from xcontrol.robots.profile import load_profile
+
+                limits = robot.node.limits.apply(load_profile(robot.profile).limits)
+                make_driver(robot.driver, limits=limits, where=at)
+        except XControlError as e:
+            errors.append(str(_prefixed(e, at)))
     for spec in cfg.nodes.values():
         at = f"{src}: nodes.{spec.name}"
         try:

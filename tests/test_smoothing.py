@@ -120,7 +120,7 @@ def test_position_guard_brakes_before_the_limit() -> None:
     assert sm.at_rest
     # Joint a (the first to reach its limit) stops just short of it; the guard halts the
     # whole arm (as MoveIt Servo's halt_all_joints does), so joint b stops on its way.
-    assert 0.95 < ps[-1, 0] <= 1.0
+    assert 0.95 < ps[-1, 0] <= 1.0 + 1e-12            # within EXTENT_TOL of the limit
     assert lim.lower[1] <= ps[-1, 1] < -1.0
     assert no_excess(np.vstack([[0.0, 0.0], ps]), lim)
     assert sm.stop_mask[0]

@@ -215,7 +215,7 @@ def test_reaching_without_straight_paths_interpolates_joints():
 
 
 def test_reaching_motion_is_one_continuous_world_motion():
-    m = HumanPoseGenerator(9).reaching_motion(4, 30.0)
+    m = HumanPoseGenerator(9).reaching_motion(4, 30.0, max_wrist_speed=None)
     assert m.names == KEYPOINTS and m.fps == 30.0 and "seed=9" in m.source
     assert 4 * (0.7 + 0.2) <= m.duration_s <= 4 * (1.6 + 0.8) + 1 / 30
     kp = m.keypoints
@@ -228,6 +228,23 @@ def test_reaching_motion_is_one_continuous_world_motion():
                                _dist(kp, "l_shoulder", "l_elbow")[0])
     # Ends at rest: the last reach holds its target.
     assert step[-1].max() < 1e-9
+
+
+@pytest.mark.parametrize("limit", [0.3, 0.5, 1.0])
+def test_reaching_motion_wrists_stay_within_the_speed_bound(limit):
+    """Moves are lengthened so that no straight minimum-jerk reach peaks above the bound: the
+    wrists' speed relative to their shoulders stays near it (a little over where an arm takes
+    the interpolated path, which is longer than the straight line)."""
+    free = HumanPoseGenerator(4).reaching_motion(6, 60.0, max_wrist_speed=None)
+    m = HumanPoseGenerator(4).reaching_motion(6, 60.0, max_wrist_speed=limit)
+    assert m.duration_s >= free.duration_s
+    kp = m.keypoints
+    for side in ("l", "r"):
+        rel = kp[:, K[f"{side}_wrist"]] - kp[:, K[f"{side}_shoulder"]]
+        speed = np.linalg.norm(np.diff(rel, axis=0), axis=-1) * m.fps
+        assert speed.max() <= 1.05 * limit
+    with pytest.raises(MotionFormatError, match="max_wrist_speed"):
+        HumanPoseGenerator(4).reaching_motion(2, 30.0, max_wrist_speed=0.0)
 
 
 def test_pose_pairs_follow_smooth_motions():

@@ -272,7 +272,10 @@ class KinovaGen3Driver(Driver):
                                self.config.ip, what, e)
         arm.close()
         self._speeds_moving = False
-        logger.info("Kinova Gen3 at %s disconnected", self.config.ip)
+        logger.info("Kinova Gen3 at %s disconnected (%s): %d commands sent, %d not sent, %d "
+                    "refused, %d lost frames, %d speed stops", self.config.ip,
+                    self.config.servoing, self.commands_sent, self.skipped, len(self.refusals),
+                    self.lost_frames, self.speed_stops)
 
     @requires_connected
     def read_state(self) -> JointState:
@@ -398,14 +401,21 @@ class KinovaGen3Driver(Driver):
             raise DriverError(f"kinova_gen3: gripper command refused, the arm is in fault "
                               f"({self._fault})")
         fraction = _GRIPPER_OPEN if open else _GRIPPER_CLOSED
+        what = "open" if open else "close"
         if self.config.servoing == "high_level":
             arm.send_gripper_position(fraction)
+            logger.info("Kinova Gen3 at %s: gripper %s sent (Base.SendGripperCommand %g)",
+                        self.config.ip, what, fraction)
             return
         self._gripper_percent = 100.0 * fraction
         if self._state is None:
+            logger.info("Kinova Gen3 at %s: gripper %s (%g %%) goes out with the first frame",
+                        self.config.ip, what, self._gripper_percent)
             return  # goes out with the first frame
         hold = self._last_cmd if not self._first_cmd else None
         self._send_frame(arm, hold, count=False)
+        logger.info("Kinova Gen3 at %s: gripper %s sent (cyclic frame %d, %g %%)",
+                    self.config.ip, what, self._frame_id, self._gripper_percent)
 
     # ------------------------------------------------------------------ probe
     @classmethod

@@ -4,7 +4,10 @@ Latent: one human frame to all target robots at once (the fused inference path t
 uses: E_h, D_X and every D_r, float32, one thread's worth of work), median over many calls.
 IK: the per-frame L-BFGS baseline (warm-started from the previous frame) for each target on the
 same frames, median per frame per robot, summed over the targets for the ratio.
-Targets (issue 3): latent <= 1 ms median for four robots; >= 50x faster than IK per frame.
+Consistency: the retarget node's temporal consistency (:mod:`xcontrol.retarget.consistency`)
+on the latent outputs of the same motion at 30 Hz, median per frame per robot, summed over the
+targets; ``node`` is latent plus consistency, the node's per-frame model work.
+Targets: latent <= 1 ms median for four robots; >= 50x faster than IK per frame.
 """
 
 from __future__ import annotations
@@ -55,6 +58,22 @@ def run(args: argparse.Namespace) -> int:
             fused(x)
             lat.append(time.perf_counter() - t0)
     latent_ms = float(np.median(lat)) * 1e3
+    from xcontrol.retarget.consistency import TargetFollower
+
+    tc_ms = {}
+    m_frames = min(len(flat), 300)
+    with torch.inference_mode():
+        outs = rt.human_to(flat[:m_frames], targets)
+    for name in targets:
+        robot = load_robot(name)
+        follower = TargetFollower(robot, robot.segment_names, np.asarray(robot.limits.velocity))
+        times = []
+        for row in np.asarray(outs[name], dtype=np.float64):
+            t0 = time.perf_counter()
+            follower.step(row, 1.0 / 30.0)
+            times.append(time.perf_counter() - t0)
+        tc_ms[name] = float(np.median(times[1:])) * 1e3
+    tc_total = sum(tc_ms.values())
     ik_ms = {}
     n = min(args.frames, motion.frames)
     for name in targets:
@@ -78,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
     out = {"benchmark": "retarget", "targets": targets, "threads": args.threads,
            "latent_ms_per_frame_all_targets_p50": round(latent_ms, 4),
            "latent_ms_p99": round(float(np.percentile(lat, 99)) * 1e3, 4),
+           "consistency_ms_per_frame_p50": {k: round(v, 3) for k, v in tc_ms.items()},
+           "consistency_ms_per_frame_all_targets": round(tc_total, 3),
+           "node_ms_per_frame_all_targets": round(latent_ms + tc_total, 3),
            "ik_ms_per_frame_p50": {k: round(v, 3) for k, v in ik_ms.items()},
            "ik_ms_per_frame_all_targets": round(ik_total, 3),
            "speedup": round(ik_total / latent_ms, 1), "ik_frames": n,
@@ -87,7 +109,9 @@ def run(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(
             f"latent: {latent_ms:.3f} ms/frame for {len(targets)} robots (p50, "
-            f"{args.threads} thread(s)); IK baseline: {ik_total:.1f} ms/frame "
+            f"{args.threads} thread(s)); temporal consistency: {tc_total:.2f} ms/frame "
+            f"({', '.join(f'{k} {v:.2f}' for k, v in tc_ms.items())}); node (both): "
+            f"{latent_ms + tc_total:.2f} ms/frame; IK baseline: {ik_total:.1f} ms/frame "
             f"({', '.join(f'{k} {v:.1f}' for k, v in ik_ms.items())}); "
             f"latent is {out['speedup']}x faster\n")
     return 0

@@ -26,6 +26,13 @@ Per (motion, robot) it reports:
 * ``applied_err_rms_m``: wrist distance between the command the host applied each tick and an
   ideal follower (Ruckig on the unconstrained targets, limited only by velocity, acceleration
   and jerk, no shield) [m].
+* ``reached_s``: from the first target until the robot's commanded wrist is within 5 cm of
+  the published target: the approach from where the robot stood [s]. The error figures below
+  and the two above count from then.
+* ``limb_deg_model`` / ``nds_model``, ``limb_deg_applied`` / ``nds_applied``: limb angle [deg]
+  and NDS [arm lengths] against the human over the followed segments, of the model's own
+  per-frame output and of the command the robot was at each frame (``xcontrol eval retarget``'s
+  metrics).
 * ``applied_lag_rms_m`` / ``ideal_lag_rms_m``: how far behind the latest unconstrained target
   the applied command and the ideal follower are, wrist distance [m]. An operator faster than
   the robot makes both large; the first is what xcontrol adds on top of the robot's own limits.
@@ -48,6 +55,9 @@ from xcontrol.representation.skeleton import ARM_KEYPOINTS
 DEFAULT_INPUT_HZ = 30.0
 #: Driver host rate of the shipped deployments [Hz].
 DEFAULT_HOST_HZ = 250.0
+#: The robot has reached the operator once its commanded wrist is this close to the published
+#: target [m]; error figures start from then (before it, the robot is approaching from home).
+REACHED_M = 0.05
 #: The shipped deployments' mock servo (configs/demo.yaml).
 DEFAULT_MOCK = {"lag_s": 0.02, "latency_ticks": 1}
 
@@ -70,6 +80,11 @@ class TeleopResult:
     applied_err_rms_m: float
     applied_lag_rms_m: float = 0.0
     ideal_lag_rms_m: float = 0.0
+    reached_s: float = math.nan
+    limb_deg_model: float = math.nan
+    nds_model: float = math.nan
+    limb_deg_applied: float = math.nan
+    nds_applied: float = math.nan
     segments: tuple[str, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict:
@@ -78,7 +93,8 @@ class TeleopResult:
         for k in ("applied_pct", "projected_pct", "held_pct"):
             d[k] = round(float(d[k]), 2)
         for k in ("max_step_over_vmax", "wrist_err_rms_m", "wrist_err_p95_m",
-                  "applied_err_rms_m", "applied_lag_rms_m", "ideal_lag_rms_m"):
+                  "applied_err_rms_m", "applied_lag_rms_m", "ideal_lag_rms_m", "reached_s",
+                  "limb_deg_model", "nds_model", "limb_deg_applied", "nds_applied"):
             d[k] = round(float(d[k]), 4)
         return d
 
@@ -164,7 +180,9 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
     ticks_per_frame = host_hz / input_hz
     stats = {r: {"targets": 0, "held": 0, "after": 0, "engaged": False, "holds0": 0,
                  "steps": [], "werr": [], "aerr": [], "alag": [], "ilag": [], "prev": None,
-                 "raw_w": None, "ideal_seeded": False}
+                 "raw_w": None, "ideal_seeded": False, "frames": [], "raw_q": [], "pub_q": [],
+                 "app_q": [], "pub_w": None, "reached_s": math.nan, "reached": False,
+                 "first_s": math.nan, "frame_reached": []}
              for r in robots}
     tick_budget = 0.0
     seq = 0
@@ -173,12 +191,17 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
         if sample is None:
             break
         seq += 1
+        got = set()
         frame = plan.human_frame(np.asarray(sample.keypoints), np.asarray(sample.confidence),
                                  summary, clock.now())
         if frame is not None:
             for r, q in frame.targets.items():
                 st = stats[r]
                 st["targets"] += 1
+                got.add(r)
+                st["frames"].append(seq - 1)
+                st["raw_q"].append(frame.raw.get(r, q))
+                st["pub_q"].append(q.copy())
                 hosts[r].set_target(JointTarget(q=q, seq=seq))
                 lim = hosts[r].limits
                 if st["prev"] is not None:
@@ -186,7 +209,10 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
                                                     / (lim.velocity * dt_in))))
                 st["prev"] = q.copy()
                 raw = frame.raw.get(r, q)
+                if math.isnan(st["first_s"]):
+                    st["first_s"] = clock.now()
                 if arms[r]:
+                    st["pub_w"] = _wrists(models[r], q, arms[r])
                     st["raw_w"] = _wrists(models[r], raw, arms[r])
                     st["werr"].extend(np.linalg.norm(
                         _wrists(models[r], q, arms[r]) - st["raw_w"], axis=1).tolist())
@@ -213,6 +239,12 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
                         st["held"] += 1
                     if arms[r]:
                         applied = _wrists(models[r], host.commanded[0], arms[r])
+                        if not st["reached"] and np.linalg.norm(
+                                applied - st["pub_w"], axis=1).max() < REACHED_M:
+                            st["reached"] = True
+                            st["reached_s"] = clock.now() - st["first_s"]
+                        if not st["reached"]:
+                            continue
                         best = _wrists(models[r], ideal[r].p, arms[r])
                         st["aerr"].extend(np.linalg.norm(applied - best, axis=1).tolist())
                         if st["raw_w"] is not None:
@@ -221,6 +253,10 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
                             st["ilag"].extend(np.linalg.norm(best - st["raw_w"],
                                                              axis=1).tolist())
             clock.advance(1.0 / host_hz)
+        for r in got:
+            stats[r]["app_q"].append(hosts[r].commanded[0])
+            stats[r]["frame_reached"].append(stats[r]["reached"] or not arms[r])
+    human = source.motion
     results = []
     for r in robots:
         host, st = hosts[r], stats[r]
@@ -229,6 +265,7 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
         projected = counters.get("projected", 0)
         werr, aerr, alag, ilag = (np.asarray(st[k]) if st[k] else np.zeros(1)
                                   for k in ("werr", "aerr", "alag", "ilag"))
+        acc = _accuracy(human, models[r], followed[r], st)
         results.append(TeleopResult(
             motion=motion.source, robot=r, targets=st["targets"],
             applied_pct=100.0 * counters["accepted"] / n,
@@ -242,15 +279,43 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
             applied_err_rms_m=float(np.sqrt(np.mean(aerr ** 2))),
             applied_lag_rms_m=float(np.sqrt(np.mean(alag ** 2))),
             ideal_lag_rms_m=float(np.sqrt(np.mean(ilag ** 2))),
-            segments=followed[r]))
+            reached_s=st["reached_s"], segments=followed[r], **acc))
     return results
+
+
+def _accuracy(human: Motion, model: object, segments: tuple[str, ...], st: dict
+              ) -> dict[str, float]:
+    """Limb angle [deg] and NDS [arm lengths] against the human, over the followed segments,
+    of the model's own per-frame output and of what the robot was commanded at each frame."""
+    import torch
+
+    from xcontrol.representation import metrics
+    from xcontrol.retarget.latent import human_motion_features
+
+    nan = {"limb_deg_model": math.nan, "nds_model": math.nan, "limb_deg_applied": math.nan,
+           "nds_applied": math.nan}
+    keep = np.asarray(st["frame_reached"], dtype=bool)
+    if not keep.any() or len(st["app_q"]) != len(st["frames"]):
+        return nan
+    idx = np.asarray(st["frames"])[keep]
+    _, ref = human_motion_features(human.keypoints[idx], human.names, segments, human.source)
+    ref = {s: f for s, f in ref.items() if s in segments}
+    out = {}
+    for key, rows in (("model", st["raw_q"]), ("applied", st["app_q"])):
+        with torch.no_grad():
+            feats = model.features(torch.as_tensor(  # type: ignore[attr-defined]
+                np.stack(rows)[keep], dtype=torch.float32))
+        feats = {s: f for s, f in feats.items() if s in ref}
+        out[f"limb_deg_{key}"] = metrics.limb_angle_deg(ref, feats)
+        out[f"nds_{key}"] = metrics.nds(ref, feats)
+    return out
 
 
 def format_table(results: Sequence[TeleopResult]) -> str:
     """The results as an aligned text table (one row per motion and robot)."""
     head = ("motion", "robot", "targets", "applied %", "projected %", "refused", "STALE",
             "held %", "step/vmax", "wrist rms m", "wrist p95 m", "applied rms m",
-            "lag m (ideal)")
+            "lag m (ideal)", "reached s", "limb deg model/applied", "NDS model/applied")
     rows = [head]
     for r in results:
         refused = ", ".join(f"{k} {v}" for k, v in sorted(r.refused.items())) or "-"
@@ -259,7 +324,10 @@ def format_table(results: Sequence[TeleopResult]) -> str:
                      str(r.stale_holds), f"{r.held_pct:.1f}", f"{r.max_step_over_vmax:.2f}",
                      f"{r.wrist_err_rms_m:.4f}", f"{r.wrist_err_p95_m:.4f}",
                      f"{r.applied_err_rms_m:.4f}",
-                     f"{r.applied_lag_rms_m:.3f} ({r.ideal_lag_rms_m:.3f})"))
+                     f"{r.applied_lag_rms_m:.3f} ({r.ideal_lag_rms_m:.3f})",
+                     f"{r.reached_s:.2f}",
+                     f"{r.limb_deg_model:.1f} / {r.limb_deg_applied:.1f}",
+                     f"{r.nds_model:.3f} / {r.nds_applied:.3f}"))
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True))
                      for row in rows)

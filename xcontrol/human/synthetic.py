@@ -49,9 +49,9 @@ from xcontrol.representation.skeleton import KEYPOINTS
 
 #: Peak wrist speed of the generated reaching motions by default [m/s]: an engineering choice,
 #: a deliberate reach that the shipped robots follow within their velocity limits.
-DEFAULT_MAX_WRIST_SPEED = 0.8
-#: Peak speed of a minimum-jerk move over its mean speed (15/8).
-_MIN_JERK_PEAK = 1.875
+DEFAULT_MAX_WRIST_SPEED = 0.5
+#: Passes that lengthen over-fast moves (each is exact unless a reach's path choice changes).
+_SPEED_PASSES = 4
 #: Keypoint rows of the (left, right) wrists and shoulders.
 _WRISTS = [KEYPOINTS.index("l_wrist"), KEYPOINTS.index("r_wrist")]
 _SHOULDERS = [KEYPOINTS.index("l_shoulder"), KEYPOINTS.index("r_shoulder")]
@@ -605,9 +605,10 @@ class HumanPoseGenerator:
             move_s: Range of the move durations [s].
             hold_s: Range of the hold durations [s].
             straight_paths: Use straight-line wrist paths where possible.
-            max_wrist_speed: Peak wrist speed relative to the shoulder [m/s] of a straight
-                minimum-jerk reach (1.875 x distance / duration); ``None``: no bound. The
-                default is a calm, deliberate reach that the shipped robots can follow.
+            max_wrist_speed: Peak speed of each wrist relative to its shoulder [m/s], measured
+                on the generated frames (each over-fast move is lengthened by its excess ratio:
+                a reach's path depends on its progress only); ``None``: no bound. The default
+                is a calm, deliberate reach.
 
         Returns:
             The motion, all 14 keypoints, in world z-up metres.
@@ -623,14 +624,38 @@ class HumanPoseGenerator:
         poses, _ = self._valid_angles(np.repeat(lengths, n_reaches + 1, axis=0), reach=True)
         move = self._rng.uniform(*move_s, n_reaches)
         hold = self._rng.uniform(*hold_s, n_reaches)
-        if max_wrist_speed is not None:
-            if not (math.isfinite(max_wrist_speed) and max_wrist_speed > 0.0):
-                raise MotionFormatError(f"synthetic: max_wrist_speed {max_wrist_speed} must be "
-                                        "finite and > 0 [m/s]")
-            kp = forward_kinematics(poses, np.repeat(lengths, n_reaches + 1, axis=0))
-            rel = kp[:, _WRISTS] - kp[:, _SHOULDERS]                       # (n + 1, 2, 3)
-            dist = np.linalg.norm(np.diff(rel, axis=0), axis=2).max(axis=1)  # (n,)
-            move = np.maximum(move, _MIN_JERK_PEAK * dist / max_wrist_speed)
+        if max_wrist_speed is not None and not (math.isfinite(max_wrist_speed)
+                                                and max_wrist_speed > 0.0):
+            raise MotionFormatError(f"synthetic: max_wrist_speed {max_wrist_speed} must be "
+                                    "finite and > 0 [m/s]")
+        for _ in range(_SPEED_PASSES):
+            ts, k, angles = self._timeline(poses, lengths, move, hold, fps, straight_paths)
+            kp = forward_kinematics(angles, lengths)
+            if max_wrist_speed is None:
+                break
+            # A reach's path depends on its progress only, so its speed scales with 1 / its
+            # duration: lengthen each move that peaks above the bound by that ratio.
+            rel = kp[:, _WRISTS] - kp[:, _SHOULDERS]                          # (T, 2, 3)
+            speed = np.linalg.norm(np.diff(rel, axis=0), axis=2).max(axis=1) * fps
+            peak = np.zeros(n_reaches)
+            np.maximum.at(peak, k[1:], np.where(k[1:] == k[:-1], speed, 0.0))
+            ratio = peak / max_wrist_speed
+            if ratio.max() <= 1.0 + 1e-6:
+                break
+            move = move * np.maximum(ratio, 1.0)
+        height = lengths[0, 8] + lengths[0, 2] + lengths[0, 3] + _ANKLE_HEIGHT_M
+        kp = kp + np.array([0.0, 0.0, height])
+        return Motion(kp, KEYPOINTS, fps,
+                      f"synthetic reaching (seed={self.seed}, reaches={n_reaches}, "
+                      f"fps={fps:g})", ts)
+
+    @staticmethod
+    def _timeline(poses: np.ndarray, lengths: np.ndarray, move: np.ndarray, hold: np.ndarray,
+                  fps: float, straight_paths: bool
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Frame times (T,), the reach index of each frame (T,) and the angles (T, 19) of
+        reaches between ``poses`` (n + 1, 19) moving for ``move`` and holding for ``hold`` [s]."""
+        n_reaches = move.shape[0]
         starts = np.concatenate([[0.0], np.cumsum(move + hold)])
         total = starts[-1]
         ts = np.arange(int(math.floor(total * fps + 1e-9)) + 1, dtype=np.float64) / fps
@@ -646,12 +671,7 @@ class HumanPoseGenerator:
         np.maximum.at(worst[1], k[1:], np.where(same, _arm_steps(straight, 0), 0.0))
         np.maximum.at(worst[2], k[1:], np.where(same, _arm_steps(interp, 0), 0.0))
         angles = _choose_arms(straight, interp, straight_paths & _smooth_enough(*worst)[k])
-        kp = forward_kinematics(angles, lengths)
-        height = lengths[0, 8] + lengths[0, 2] + lengths[0, 3] + _ANKLE_HEIGHT_M
-        kp = kp + np.array([0.0, 0.0, height])
-        return Motion(kp, KEYPOINTS, fps,
-                      f"synthetic reaching (seed={self.seed}, reaches={n_reaches}, "
-                      f"fps={fps:g})", ts)
+        return ts, k, angles
 
 
 def _reach_angles(start: np.ndarray, end: np.ndarray, s: np.ndarray, lengths: np.ndarray,

@@ -28,7 +28,16 @@ can take, per target robot and frame:
    feasible).
 
 The first frame has no previous target: it is the latent output pushed out of any keep-out
-volume; the driver host engages from the measured state and moves there within its limits.
+volume (where a deep start holds the push in a local minimum, the feasible part of the way
+from the robot's home pose to it); the driver host engages from the measured state and moves
+there within its limits.
+
+The method is local. Near the body it finds the nearest feasible pose it can slide to, not
+always the globally nearest one, and a hand that must go around the torso to reach the
+operator's pose behind the back waits at the torso (the driver host would refuse the way
+through). A follower held in such a local minimum while the latent pose itself is feasible
+(a joint at its limit between it and the goal) gets a stronger pull towards the latent joints
+(``recover_weight``), within the same step bound.
 Pure numpy on one pose, no torch; about 0.2-0.5 ms per robot per frame on one core (``xcontrol
 bench retarget`` measures the whole per-frame path).
 """
@@ -47,6 +56,14 @@ from xcontrol.robots.keepout import arm_point_jacobian, arm_points, arm_rows, pe
 
 #: Bisection steps cutting an infeasible step back (resolution 2^-10 of the step).
 _CUT_ITERS = 10
+#: Levenberg-Marquardt: the smallest damping (relative to the mean curvature) and the tries
+#: with growing damping before an iteration gives up.
+_LM_DAMPING = 1e-4
+_LM_TRIES = 4
+#: Iterations of the first frame's solve and of a keep-out push (both start far from it).
+_PUSH_ITERS = 12
+#: Keep-out weight factor of that second pass.
+_PUSH_GAIN = 10.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -62,6 +79,14 @@ class ConsistencyConfig:
         keep_out_slack_m: The push aims this far outside the keep-out volumes [m], so that the
             optimum (where the push and the keypoint pull balance) lies outside the volumes the
             driver host checks.
+        switch_margin_m: The latent output's branch is taken only when it comes this much
+            closer in keypoints than the previous branch [m].
+        recover_weight: The prior weight reached when the previous target's keypoints are
+            ``recover_full_m`` or more from the latent output's [1/rad]: a follower held in a
+            local minimum (a joint at its limit between it and the goal) then moves towards
+            the latent output's joints, within the same step bound, until the keypoints agree.
+        recover_start_m: Keypoint distance where the recovery starts [m].
+        recover_full_m: Keypoint distance where it is at full weight [m].
         velocity_fraction: Published steps are at most this fraction of ``v_max * dt`` [-].
         max_dt_s: Longest frame interval the step bound uses [s] (after a pause in the input
             the target moves on at the robot's speed, not in one jump).
@@ -73,17 +98,31 @@ class ConsistencyConfig:
     prior_weight: float = 0.25
     keep_out_weight: float = 1000.0
     keep_out_slack_m: float = 0.01
+    switch_margin_m: float = 0.01
+    recover_weight: float = 30.0
+    recover_start_m: float = 0.03
+    recover_full_m: float = 0.15
     velocity_fraction: float = 0.9
     max_dt_s: float = 0.1
 
     def __post_init__(self) -> None:
-        if isinstance(self.iterations, bool) or not 0 <= self.iterations <= 20:
+        if (isinstance(self.iterations, bool) or not isinstance(self.iterations, int)
+                or not 0 <= self.iterations <= 20):
             raise ConfigError(f"consistency.iterations: must be an integer in [0, 20], got "
                               f"{self.iterations!r}")
         for key in ("keypoint_weight", "step_weight", "prior_weight", "keep_out_weight"):
             v = getattr(self, key)
             if not (math.isfinite(v) and 0.0 <= v <= 1e6):
                 raise ConfigError(f"consistency.{key}: must be in [0, 1e6], got {v!r}")
+        if not (math.isfinite(self.switch_margin_m) and 0.0 <= self.switch_margin_m <= 1.0):
+            raise ConfigError(f"consistency.switch_margin_m: must be in [0, 1] [m], got "
+                              f"{self.switch_margin_m!r}")
+        if not (math.isfinite(self.recover_weight) and 0.0 <= self.recover_weight <= 1e3):
+            raise ConfigError(f"consistency.recover_weight: must be in [0, 1000], got "
+                              f"{self.recover_weight!r}")
+        if not (0.0 <= self.recover_start_m < self.recover_full_m <= 1.0):
+            raise ConfigError(f"consistency: need 0 <= recover_start_m < recover_full_m <= 1 "
+                              f"[m], got {self.recover_start_m!r}, {self.recover_full_m!r}")
         if self.step_weight + self.prior_weight <= 0.0:
             raise ConfigError("consistency: step_weight and prior_weight cannot both be 0 (the "
                               "null-space joints would be undetermined)")
@@ -134,10 +173,15 @@ class TargetFollower:
         if v.shape != (m.dof,) or not (np.isfinite(v).all() and (v > 0).all()):  # type: ignore
             raise ConfigError(f"{m.name}: velocity limits must be {m.dof} positive numbers")  # type: ignore
         self.velocity = v
+        self.home = np.asarray(m.home, dtype=np.float64)  # type: ignore[attr-defined]
         self.prev: np.ndarray | None = None
         #: Frames whose step was shortened to the velocity bound, and cut back for keep-out.
         self.shortened = 0
         self.cut = 0
+        #: Frames whose prior was raised to pull the follower out of a local minimum.
+        self.recovering = 0
+        #: Frames that took the latent output's branch (candidate B).
+        self.switched = 0
 
     def reset(self) -> None:
         """Forget the previous target (the next frame starts afresh)."""
@@ -151,8 +195,14 @@ class TargetFollower:
         if self.idx.size == 0:
             return q_lat.copy()
         if self.prev is None:
-            q = self._solve(q_lat, q_lat, q_lat, step_weight=0.0)
-            q = np.clip(q, self.lower, self.upper)
+            q = self._solve(q_lat, q_lat, q_lat, step_weight=0.0, iterations=_PUSH_ITERS)
+            if self.keep_out and self._depth(q) > 0.0:
+                q = self._solve(q, q_lat, q_lat, step_weight=0.0, iterations=_PUSH_ITERS,
+                                push_gain=_PUSH_GAIN)
+            if self.keep_out and self._depth(q) > 0.0:
+                # Still inside (a deep start can hold the push in a local minimum): the
+                # feasible part of the way from home, which is feasible by construction.
+                q = self._cut(self.home, q)
             self.prev = q
             return q.copy()
         prev = self.prev
@@ -160,35 +210,80 @@ class TargetFollower:
         bound = self.cfg.velocity_fraction * self.velocity * dt
         lo = np.maximum(self.lower, prev - bound)
         hi = np.minimum(self.upper, prev + bound)
-        q = self._solve(prev, q_lat, prev, step_weight=self.cfg.step_weight)
-        over = (q < lo) | (q > hi)
-        if over.any():
-            # The step box is what the robot can do in dt: project onto it (per joint), then
-            # let the joints that are not at their bound make up for the others.
-            self.shortened += 1
-            q = np.clip(q, lo, hi)
-            free = ~over
-            if free[self.idx].any():
-                q = self._solve(q, q_lat, prev, step_weight=self.cfg.step_weight,
-                                fixed=over, lower=lo, upper=hi)
+        prior = self._prior_weight(prev, q_lat)
+        goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
+        # Candidate A stays on the previous branch; candidate B starts from the point of the
+        # step box nearest the latent output (its branch, as far as the robot can go in dt).
+        # B wins only if it is clearly closer in keypoints: a latent branch swap with the same
+        # keypoints never wins, a follower held in a local minimum (a joint at its limit) is
+        # led out along the latent output's branch.
+        q = self._boxed(prev, q_lat, prev, lo, hi, prior)
+        err_a = self._kp_error(q, goal)
+        if err_a > self.cfg.switch_margin_m:   # B cannot win by the margin otherwise
+            cand_b = self._boxed(np.clip(q_lat, lo, hi), q_lat, prev, lo, hi, prior)
+            if self._kp_error(cand_b, goal) < err_a - self.cfg.switch_margin_m:
+                q = cand_b
+                self.switched += 1
         q = np.clip(q, lo, hi)
         if self.keep_out and self._depth(q) > 0.0:
             # Slightly inside after the step bound: push out along the volumes' normals.
-            q = self._solve(q, q, q, step_weight=0.0, keypoints=False, lower=lo, upper=hi)
+            q = self._solve(q, q_lat, prev, step_weight=self.cfg.step_weight, lower=lo,
+                            upper=hi, prior=prior, iterations=_PUSH_ITERS,
+                            push_gain=_PUSH_GAIN)
         if self.keep_out and self._depth(q) > 0.0 and self._depth(prev) <= 0.0:
-            lo, hi, d = 0.0, 1.0, q - prev
-            for _ in range(_CUT_ITERS):
-                mid = 0.5 * (lo + hi)
-                if self._depth(prev + mid * d) > 0.0:
-                    hi = mid
-                else:
-                    lo = mid
-            q = prev + lo * d
-            self.cut += 1
+            q = self._cut(prev, q)
         self.prev = q
         return q.copy()
 
     # ------------------------------------------------------------------ internals
+    def _cut(self, feasible: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The feasible part of the straight joint-space way from ``feasible`` to ``q``
+        (bisection)."""
+        lo, hi, d = 0.0, 1.0, q - feasible
+        for _ in range(_CUT_ITERS):
+            mid = 0.5 * (lo + hi)
+            if self._depth(feasible + mid * d) > 0.0:
+                hi = mid
+            else:
+                lo = mid
+        self.cut += 1
+        return feasible + lo * d
+
+    def _boxed(self, start: np.ndarray, q_lat: np.ndarray, prev: np.ndarray, lo: np.ndarray,
+               hi: np.ndarray, prior: float) -> np.ndarray:
+        """The objective's minimiser from ``start`` within the step box ``[lo, hi]``: solved
+        freely, projected onto the box per joint, then solved again over the joints not at
+        their bound."""
+        q = self._solve(start, q_lat, prev, step_weight=self.cfg.step_weight, prior=prior)
+        over = (q < lo) | (q > hi)
+        if over.any():
+            self.shortened += 1
+            q = np.clip(q, lo, hi)
+            if (~over)[self.idx].any():
+                q = self._solve(q, q_lat, prev, step_weight=self.cfg.step_weight,
+                                prior=prior, fixed=over, lower=lo, upper=hi)
+        return q
+
+    def _kp_error(self, q: np.ndarray, goal: np.ndarray) -> float:
+        """Largest keypoint distance of ``q`` from ``goal`` (k, 3) [m]."""
+        kp = self.model.keypoints_single(q)[self.kp_rows]  # type: ignore[attr-defined]
+        return float(np.linalg.norm(kp - goal, axis=1).max()) if len(kp) else 0.0
+
+    def _prior_weight(self, prev: np.ndarray, q_lat: np.ndarray) -> float:
+        """``w_prior``, raised towards ``recover_weight`` while the previous target's keypoints
+        are far from the latent output's (see :class:`ConsistencyConfig`)."""
+        cfg = self.cfg
+        if self.keep_out and self._depth(q_lat) > 0.0:
+            return cfg.prior_weight   # the latent pose is infeasible: a gap is expected
+        a = self.model.keypoints_single(prev)[self.kp_rows]  # type: ignore[attr-defined]
+        b = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
+        err = float(np.linalg.norm(a - b, axis=1).max()) if len(a) else 0.0
+        f = min(max((err - cfg.recover_start_m) / (cfg.recover_full_m - cfg.recover_start_m),
+                    0.0), 1.0)
+        if f > 0.0:
+            self.recovering += 1
+        return cfg.prior_weight + f * (cfg.recover_weight - cfg.prior_weight)
+
     def _depth(self, q: np.ndarray) -> float:
         kp = self.model.keypoints_single(q)  # type: ignore[attr-defined]
         pts = arm_points(kp, self.rows, self.keep_out.hand_m)
@@ -197,45 +292,76 @@ class TargetFollower:
 
     def _solve(self, start: np.ndarray, q_lat: np.ndarray, prev: np.ndarray, *,
                step_weight: float, keypoints: bool = True, fixed: np.ndarray | None = None,
-               lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> np.ndarray:
-        """Damped Gauss-Newton on the module docstring's objective over the commanded joints
+               lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+               prior: float | None = None, iterations: int | None = None,
+               push_gain: float = 1.0) -> np.ndarray:
+        """Levenberg-Marquardt on the module docstring's objective over the commanded joints
         (less the ``fixed`` ones), from ``start``, each iterate clamped into ``[lower, upper]``
-        (default: the position limits); ``keypoints=False``: the keep-out push alone."""
+        (default: the position limits) and kept only if it lowers the objective (the keep-out
+        term is one-sided, so a plain Gauss-Newton step can overshoot across a boundary and
+        back); ``keypoints=False``: the keep-out push alone; ``push_gain`` multiplies the
+        keep-out weight (a second pass where the first left a point inside)."""
         cfg = self.cfg
         idx = self.idx if fixed is None else self.idx[~fixed[self.idx]]
+        if idx.size == 0:
+            return start.copy()
         lower = self.lower if lower is None else lower
         upper = self.upper if upper is None else upper
-        q = start.copy()
         goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
         w_kp2 = cfg.keypoint_weight ** 2 if keypoints else 0.0
-        w_s2, w_p2 = step_weight ** 2, cfg.prior_weight ** 2
-        damp = np.eye(idx.size) * max(w_s2 + w_p2, 1e-6)
+        w_s2 = step_weight ** 2
+        w_p2 = (cfg.prior_weight if prior is None else prior) ** 2
+        w_ko2 = (push_gain * cfg.keep_out_weight) ** 2
         ko = self.keep_out
-        for _ in range(cfg.iterations):
+        push = bool(ko) and bool(self.rows)
+        eye = np.eye(idx.size)
+
+        def cost(q: np.ndarray, kp: np.ndarray) -> float:
+            c = w_kp2 * float(np.sum((kp[self.kp_rows] - goal) ** 2))
+            c += w_s2 * float(np.sum((q[idx] - prev[idx]) ** 2))
+            c += w_p2 * float(np.sum((q[idx] - q_lat[idx]) ** 2))
+            if push:
+                depth, _, _ = penetration(arm_points(kp, self.rows, ko.hand_m),
+                                          self._push_lower, self._push_upper)
+                c += w_ko2 * float(np.sum(depth ** 2))
+            return c
+
+        q = np.clip(start, self.lower, self.upper)
+        mu = _LM_DAMPING
+        for _ in range(cfg.iterations if iterations is None else iterations):
             kp, jac = self.model.keypoint_jacobian_single(q)  # type: ignore[attr-defined]
+            c0 = cost(q, kp)
             J = jac[self.kp_rows][..., idx].reshape(-1, idx.size)      # (3k, m)
             r = (kp[self.kp_rows] - goal).reshape(-1)                  # (3k,)
-            H = w_kp2 * (J.T @ J) + damp
+            H = w_kp2 * (J.T @ J) + (w_s2 + w_p2) * eye
             g = w_kp2 * (J.T @ r) + w_s2 * (q[idx] - prev[idx]) + w_p2 * (q[idx] - q_lat[idx])
-            if ko and self.rows:
-                pts = arm_points(kp, self.rows, ko.hand_m)
-                depth, normal, _ = penetration(pts, self._push_lower, self._push_upper)
+            if push:
+                depth, normal, _ = penetration(arm_points(kp, self.rows, ko.hand_m),
+                                               self._push_lower, self._push_upper)
                 inside = np.flatnonzero(depth > 0.0)
                 if inside.size:
                     pj = arm_point_jacobian(kp, jac, self.rows, ko.hand_m)[inside][..., idx]
                     # Residual w_ko * depth; d depth / d q = -n . J_p.
                     Jd = -np.einsum("pd,pdm->pm", normal[inside], pj)
-                    w2 = cfg.keep_out_weight ** 2
-                    H = H + w2 * (Jd.T @ Jd)
-                    g = g + w2 * (Jd.T @ depth[inside])
-            try:
-                dq = np.linalg.solve(H, -g)
-            except np.linalg.LinAlgError:
-                break
-            if not np.isfinite(dq).all():
-                break
-            q[idx] += dq
-            q[idx] = np.clip(q[idx], lower[idx], upper[idx])
+                    H = H + w_ko2 * (Jd.T @ Jd)
+                    g = g + w_ko2 * (Jd.T @ depth[inside])
+            scale = float(np.trace(H)) / idx.size
+            for _ in range(_LM_TRIES):
+                try:
+                    dq = np.linalg.solve(H + mu * scale * eye, -g)
+                except np.linalg.LinAlgError:
+                    return q
+                if not np.isfinite(dq).all():
+                    return q
+                cand = q.copy()
+                cand[idx] = np.clip(q[idx] + dq, lower[idx], upper[idx])
+                if cost(cand, self.model.keypoints_single(cand)) < c0:  # type: ignore
+                    q = cand
+                    mu = max(mu / 3.0, _LM_DAMPING)
+                    break
+                mu *= 4.0
+            else:
+                break   # no step lowers the objective: a (local) minimum
         return q
 
 

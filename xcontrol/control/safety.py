@@ -81,7 +81,7 @@ class ShieldConfig:
     jump_speed_factor: float = 3.0
     jump_window_s: float = 0.1
     teleport_factor: float = 10.0
-    max_projection_m: float = 0.05
+    max_projection_m: float = 0.10
     workspace: dict[str, Box] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -77,7 +77,7 @@ from xcontrol.model.latent import LatentSpaceModel
 from xcontrol.model.mlp import fused_steps, run_fused
 from xcontrol.model.policy import CVAEPolicy
 from xcontrol.representation.skeleton import ARM_BY_SIDE, ARM_KEYPOINTS, ARM_SEGMENTS
-from xcontrol.robots.keepout import penetration
+from xcontrol.robots.keepout import arm_points, arm_rows, penetration
 from xcontrol.robots.model import RobotModel
 from xcontrol.robots.urdf import rpy_matrix
 
@@ -842,10 +842,9 @@ class PolicyRunner:
         """The last frames of a rollout with the correction ``q_final - q_policy`` (dof,)
         ramped in, as float64 ``(q (m, dof), ee (m, 3))``; ``None`` when the result is not
         better than the policy's (``policy_err`` [m], in the float64 FK: the refinement
-        compares iterates in the batched float32 FK) or the end effector leaves the arm's
-        workspace box on the way (where the policy's own path stayed inside it): the driver's
-        shield would refuse those targets, and a restart can land on a pose the ramp reaches
-        only by sweeping, say, through the table.
+        compares iterates in the batched float32 FK) or the arm leaves the feasible set on the
+        way (:meth:`_feasible`): the driver's shield would cut those targets back, and a
+        restart can land on a pose the ramp reaches only by sweeping, say, through the table.
 
         The ramp is minimum jerk over the last m frames in joint space, on top of the policy's
         own motion: linear in the joints, so its speed is bounded as :meth:`_blend_frames`
@@ -864,8 +863,7 @@ class PolicyRunner:
         eeb = np.stack([self.ee(row) for row in qb64])
         if not np.linalg.norm(eeb[-1] - goal) < policy_err:
             return None
-        policy_inside = self._inside(np.stack([f[1][0].double().numpy() for f in frames[-m:]]))
-        if policy_inside and not self._inside(eeb):
+        if not self._feasible(qb64):
             return None
         return qb64, eeb
 
@@ -910,6 +908,26 @@ class PolicyRunner:
         depth, _, _ = penetration(np.asarray(ee, dtype=np.float64).reshape(-1, 3), ko_lo, ko_hi)
         return bool(np.all(depth <= 0.0))
 
+    def _feasible(self, q: np.ndarray) -> bool:
+        """Whether every pose of ``q`` (m, dof) is one the driver's shield takes as it is: each
+        arm point (elbow, mid-forearm, wrist, hand tip) outside the keep-out volumes, and the
+        end effector in the arm's workspace box where the profile has one."""
+        ko = self.robot.profile.keep_out
+        box = self.robot.profile.workspace.get(self.arm)
+        rows, _ = arm_rows(self.robot.keypoint_names, (self.arm,))
+        for row in np.asarray(q, dtype=np.float64).reshape(-1, self.robot.dof):
+            kp = self.robot.keypoints_single(row)
+            if ko:
+                depth, _, _ = penetration(arm_points(kp, rows, ko.hand_m), ko.lower, ko.upper)
+                if np.any(depth > 0.0):
+                    return False
+            if box is not None:
+                ee = kp[self.wrist_index]
+                if np.any(ee < np.asarray(box.lower) - 1e-9) or np.any(
+                        ee > np.asarray(box.upper) + 1e-9):
+                    return False
+        return True
+
     def _direct(self, q_final: torch.Tensor, q_start: torch.Tensor, steps: int,
                 goal: np.ndarray, policy_err: float) -> tuple[np.ndarray, np.ndarray] | None:
         """A minimum-jerk joint path over all ``steps`` frames from the start pose to
@@ -920,7 +938,7 @@ class PolicyRunner:
         qd = q0[None] + ramp[:, None] * (q1 - q0)[None]
         qd[-1] = q1
         eed = np.stack([self.ee(row) for row in qd])
-        if not np.linalg.norm(eed[-1] - goal) < policy_err or not self._inside(eed):
+        if not np.linalg.norm(eed[-1] - goal) < policy_err or not self._feasible(qd):
             return None
         return qd, eed
 

@@ -36,11 +36,12 @@ def latest(rec: Recorder) -> np.ndarray | None:
     return np.array(msgs_[-1].positions) if msgs_ else None
 
 
-def test_demo_robots_follow_the_retargeted_targets(tiny):
-    """Each mock robot starts at home, travels to the retargeted targets (within its jerk
-    limits) and then tracks them: over the last second, the states' RMS distance to the target
-    received 0.2 s before is a small fraction of how far the targets moved."""
-    cfg = deployment(config_data("demo"), tiny, "demo.yaml")
+def test_demo_robots_follow_the_retargeted_targets():
+    """With the shipped models, each mock robot starts at home, travels to the retargeted
+    targets (within its jerk limits) and then tracks them: over the last second, the states'
+    RMS distance to the target received 0.2 s before is a small fraction of how far the targets
+    moved."""
+    cfg = deployment(config_data("demo"), None, "demo.yaml")
     keys = cfg.keys
     with Running(cfg) as sup, probe_session(cfg) as session:
         rec = {r: (Recorder(session, keys.target(r), msgs.JointTarget),
@@ -78,18 +79,33 @@ def test_demo_robots_follow_the_retargeted_targets(tiny):
     assert summary.messages["human/operator/pose"][0] > 0
 
 
-def test_xcontrol_up_demo_prints_the_summary(tiny, tmp_path):
+def test_xcontrol_up_demo_with_the_shipped_models_applies_every_target(tmp_path):
+    """What ``make demo`` runs (shipped models, 10 s): both robots apply at least 99 % of their
+    targets, never hold, and no limit warning is logged after they engage."""
     path = tmp_path / "demo.yaml"
     path.write_text(yaml.safe_dump(config_data("demo")))
     out = subprocess.run([sys.executable, "-m", "xcontrol", "up", "--config", str(path),
-                          "--mock", "--duration", "2", "--checkpoint", str(tiny.latent)],
-                         capture_output=True, text=True, cwd=REPO, timeout=180)
+                          "--mock", "--duration", "10"],
+                         capture_output=True, text=True, cwd=REPO, timeout=240)
     assert out.returncode == 0, out.stderr[-3000:]
     text = out.stdout
     assert text.startswith("xcontrol up demo: ran")
     for line in ("messages per key:", "robot/tiago_dual/target", "robot/kinova_gen3/state",
-                 "human/operator/pose", "holds:", "e-stops: 0", "duration 2 s reached"):
+                 "human/operator/pose", "holds: 0", "e-stops: 0", "duration 10 s reached"):
         assert line in text, line
+    rows = {line.split()[0]: line.split() for line in text.splitlines()
+            if line.strip().startswith(ROBOTS)}
+    for robot in ROBOTS:
+        row = rows[robot]
+        applied = float(row[row.index("%") - 1])
+        assert applied >= 99.0, text
+        assert "LOW" not in " ".join(row), text
+    engaged = [i for i, line in enumerate(out.stderr.splitlines())
+               if "start-up done" in line]
+    assert engaged, out.stderr[-3000:]
+    after = out.stderr.splitlines()[engaged[0]:]
+    warnings = [line for line in after if " WARNING " in line or "limit hit" in line]
+    assert warnings == [], "\n".join(warnings)
 
 
 def test_two_hosts_with_explicit_endpoints(tiny):

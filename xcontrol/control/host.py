@@ -144,6 +144,7 @@ class DriverHost:
             the body frame; required when ``config.shield.workspace`` has boxes.
         feasible: The robot's feasible set (keep-out volumes from its geometry), onto which
             targets a little outside are projected.
+        name: The robot's name in log messages (default: the driver type).
         on_applied: Called with every applied command.
         on_status: Called with ``(status, detail)`` whenever the status changes.
         timer_clock: The clock measuring loop cost (default: the real monotonic clock).
@@ -159,7 +160,7 @@ class DriverHost:
                  on_applied: Callable[[AppliedCommand], None] | None = None,
                  on_status: Callable[[HostStatus, str], None] | None = None,
                  timer_clock: Clock | None = None,
-                 feasible: FeasibleSet | None = None) -> None:
+                 feasible: FeasibleSet | None = None, name: str = "") -> None:
         self.config = config if config is not None else HostConfig()
         cfg = self.config
         if driver.limits.names != limits.names:
@@ -169,6 +170,8 @@ class DriverHost:
             raise ConfigError("host.shield.workspace has boxes "
                               f"({', '.join(cfg.shield.workspace)}) but no ee_fn was given")
         self.driver = driver
+        #: The robot's name in log messages.
+        self.name = name or driver.name or "driver"
         self.limits = limits
         self.names = limits.names
         self.clock: Clock = clock if clock is not None else MonotonicClock()
@@ -180,7 +183,7 @@ class DriverHost:
         self.timer = CycleTimer(self.dt, clock=timer_clock)
         self._sec = [self.timer.section(s) for s in SECTIONS]
         self.smoother = Smoother(limits, self.dt)
-        self.latch = LimitLatch(logger, prefix=f"[{driver.name or 'driver'}] ")
+        self.latch = LimitLatch(logger, prefix=f"[{self.name}] ")
         self._jump_limit = cfg.shield.jump_speed_factor * limits.velocity
         self._teleport_limit = cfg.shield.teleport_factor * limits.velocity
         if feasible is None and cfg.shield.workspace:
@@ -342,7 +345,7 @@ class DriverHost:
         finally:
             pe = self.rate.period_error_stats()
             logger.info("driver host %r stopped: %s\n  period error p50 %.3f ms p99 %.3f ms "
-                        "max %.3f ms\n  counters %s", self.driver.name, self.timer.summary(),
+                        "max %.3f ms\n  counters %s", self.name, self.timer.summary(),
                         pe["p50"], pe["p99"], pe["max"],
                         {k: v for k, v in self.counters().items() if v})
 
@@ -387,14 +390,14 @@ class DriverHost:
             self._accept_after_s = now
             self._accept_after_reason = "estop"
             self._stale = False
-            logger.warning("[%s] e-stop released; waiting for a fresh target", self.driver.name)
+            logger.warning("[%s] e-stop released; waiting for a fresh target", self.name)
         if clear and self._fault:
             try:
                 self.driver.clear_fault()
             except DriverError as e:
-                logger.error("[%s] clear_fault failed: %s", self.driver.name, e)
+                logger.error("[%s] clear_fault failed: %s", self.name, e)
                 return
-            logger.warning("[%s] fault cleared (was: %s)", self.driver.name, self._fault)
+            logger.warning("[%s] fault cleared (was: %s)", self.name, self._fault)
             self._fault = ""
             self._sending = False
             # Re-engage only from a state read after the clear: the last reading may predate
@@ -407,7 +410,7 @@ class DriverHost:
     def _latch_estop(self, reason: str) -> None:
         if not self._estop:
             self.events["estops"] += 1
-            logger.warning("[%s] E-STOP latched: %s", self.driver.name, reason)
+            logger.warning("[%s] E-STOP latched: %s", self.name, reason)
         self._estop = True
         self._estop_reason = reason
         self._tracking = False
@@ -416,7 +419,7 @@ class DriverHost:
     def _enter_fault(self, reason: str) -> None:
         if not self._fault:
             self.events["faults"] += 1
-            logger.error("[%s] FAULT: %s; no commands until clear_fault()", self.driver.name,
+            logger.error("[%s] FAULT: %s; no commands until clear_fault()", self.name,
                          reason)
         self._fault = reason
         self._sending = False
@@ -467,7 +470,7 @@ class DriverHost:
             if self._disconnected:
                 self._disconnected = False
                 self._stale = False
-                logger.warning("[%s] joint states are back", self.driver.name)
+                logger.warning("[%s] joint states are back", self.name)
         elif (not self._disconnected and not self._fault
               and now - self._state_s > self.config.state_timeout_s):
             self._disconnected = True
@@ -475,7 +478,7 @@ class DriverHost:
             self._stale = False
             self.events["disconnects"] += 1
             logger.error("[%s] no fresh joint state for %.3f s: DISCONNECTED, braking",
-                         self.driver.name, now - self._state_s)
+                         self.name, now - self._state_s)
 
     def _take(self) -> tuple[JointTarget, float] | None:
         with self._lock:
@@ -577,13 +580,13 @@ class DriverHost:
             self.events["projected"] += 1
             if not self._projecting:
                 logger.info("[%s] %s (logged once until targets are feasible again)",
-                            self.driver.name, "; ".join(projected))
+                            self.name, "; ".join(projected))
             self._projecting = True
         elif self._projecting:
             self._projecting = False
-            logger.info("[%s] targets feasible again", self.driver.name)
-        self.latch.update("position", self.names, hit, q, np.where(q < lim.lower, lim.lower,
-                                                                   lim.upper))
+            logger.info("[%s] targets feasible again", self.name)
+        self.latch.update("position", self.names, hit, q,
+                          np.where(q < lim.lower, lim.lower, lim.upper), unit="rad")
         self._target[:] = clamped
         self._requested[:] = q
         self._target_seq = int(target.seq)
@@ -597,7 +600,7 @@ class DriverHost:
         if reason not in self._refusing:
             self._refusing.add(reason)
             self.latch.started[reason] = self.latch.started.get(reason, 0) + 1
-            logger.warning("[%s] %s (logged once while it repeats)", self.driver.name, detail)
+            logger.warning("[%s] %s (logged once while it repeats)", self.name, detail)
 
     def _reseed(self) -> None:
         self.smoother.reset(self._q_meas)
@@ -625,7 +628,7 @@ class DriverHost:
             self._stale = True
             self.events["holds"] += 1
             logger.warning("[%s] target stale (%.3f s old, timeout %.3f s): holding",
-                           self.driver.name, now - self._target_rx,
+                           self.name, now - self._target_rx,
                            self.config.command_timeout_s)
         if not self._sending or self._fault:
             return
@@ -663,7 +666,7 @@ class DriverHost:
         kept = min(self._logged, _LOG_TICKS)
         log = [(float(self._log_t[j]), self._log_meas[j].copy(), self._log_cmd[j].copy())
                for j in order[_LOG_TICKS - kept:]]
-        self.last_violation = SafetyViolation(f"[{self.driver.name}] {text}", log=log)
+        self.last_violation = SafetyViolation(f"[{self.name}] {text}", log=log)
         self._latch_estop(f"safety violation: {text}")
 
     def _send(self, now: float) -> None:
@@ -686,7 +689,7 @@ class DriverHost:
             applied = self.driver.send_command(cmd)
         except DriverNotConnected as e:
             self.events["send_errors"] += 1
-            logger.debug("[%s] send failed: %s", self.driver.name, e)
+            logger.debug("[%s] send failed: %s", self.name, e)
             return
         except DriverError as e:
             self.events["send_errors"] += 1

@@ -409,7 +409,8 @@ class LimitLatch:
         return tuple(sorted(self._active.get(kind, ())))
 
     def update(self, kind: str, names: tuple[str, ...], mask: np.ndarray | None,
-               values: np.ndarray | None = None, limits: np.ndarray | None = None) -> int:
+               values: np.ndarray | None = None, limits: np.ndarray | None = None,
+               unit: str = "") -> int:
         """Report which of ``names`` hit limit ``kind`` now.
 
         Args:
@@ -418,6 +419,7 @@ class LimitLatch:
             mask: Bool mask of the names hitting the limit now (``None``: none).
             values: Optional offending values for the log, shape ``(n,)``.
             limits: Optional limits for the log, shape ``(n,)``.
+            unit: The unit of ``values`` and ``limits`` for the log, e.g. ``"rad"``.
 
         Returns:
             How many hits started with this call.
@@ -434,7 +436,8 @@ class LimitLatch:
             i = names.index(name)
             detail = ""
             if values is not None and limits is not None:
-                detail = f": {float(values[i]):.6g} vs limit {float(limits[i]):.6g}"
+                u = f" {unit}" if unit else ""
+                detail = f": {float(values[i]):.6g}{u} vs limit {float(limits[i]):.6g}{u}"
             self._log.warning("%s%s limit hit on %s%s (logged once until it clears)",
                               self._prefix, kind, name, detail)
         for name in sorted(cleared):

@@ -375,7 +375,8 @@ def build_host(cfg: DriverNodeConfig, *, clock: Clock, driver: Driver | None = N
         driver = make_driver(cfg.driver, limits=limits, clock=clock,
                              where=f"robots.{cfg.robot}.driver")
     host = DriverHost(driver, limits, host_cfg, clock=clock, ee_fn=ee_fn,
-                      on_applied=on_applied, on_status=on_status, feasible=feasible)
+                      on_applied=on_applied, on_status=on_status, feasible=feasible,
+                      name=cfg.robot)
     return host, driver
 
 

@@ -130,6 +130,9 @@ def _child_main(kind: str, name: str, cfg: Any, bus: Any, stop_conn: Any, parent
 
 
 # ----------------------------------------------------------------------------------- reports
+#: A robot that applied fewer than this share of its targets is flagged in the summary.
+APPLIED_WARN = 0.9
+
 @dataclass
 class NodeReport:
     """One node's life in a run.
@@ -170,6 +173,9 @@ class RunSummary:
         holds: Holds over every robot.
         limit_hits: Limit hits over every robot.
         estops: E-stop latches over every robot.
+        applied: Per robot, ``(applied, offered, projected)``: targets the driver host took
+            (as they were or projected onto the feasible set), targets it examined, and of the
+            applied ones those it projected.
         events: ``(t [s], node, text)`` of everything that happened to the processes.
         exit_code: 0, or 1 when a node failed.
     """
@@ -183,6 +189,7 @@ class RunSummary:
     holds: int = 0
     limit_hits: int = 0
     estops: int = 0
+    applied: dict[str, tuple[int, int, int]] = field(default_factory=dict)
     events: list[tuple[float, str, str]] = field(default_factory=list)
     exit_code: int = 0
 
@@ -206,10 +213,16 @@ class RunSummary:
             lines.append("  none reported")
         lines.append("robots:")
         lines.append(f"  {'robot':<20}{'state':<14}{'holds':>6}{'limit hits':>12}"
-                     f"{'rejected':>10}")
+                     f"{'rejected':>10}{'applied':>10}  targets")
         for robot, st in sorted(self.robots.items()):
+            applied, offered, projected = self.applied.get(robot, (0, 0, 0))
+            pct = f"{100.0 * applied / offered:.1f} %" if offered else "-"
+            note = f"{applied} of {offered}" + (f", {projected} projected" if projected else "")
+            if offered and applied < APPLIED_WARN * offered:
+                note += (f"  LOW: under {100 * APPLIED_WARN:.0f} % of the targets reached "
+                         "the robot (see the refusals below)")
             lines.append(f"  {robot:<20}{st.state.name:<14}{st.holds:>6}{st.limit_hits:>12}"
-                         f"{st.rejected_total:>10}")
+                         f"{st.rejected_total:>10}{pct:>10}  {note}")
         lines.append(f"holds: {self.holds}   limit hits: {self.limit_hits}   e-stops: "
                      f"{self.estops}")
         if self.rejected:
@@ -562,6 +575,9 @@ class Supervisor:
                 out.rejected[f"{name}:decode"] = st.decode_errors
             if proc.spec.kind == "driver":
                 out.estops += counters.get("estops", 0)
+                offered = counters.get("received", 0) - counters.get("superseded", 0)
+                out.applied[proc.spec.config.robot] = (counters.get("accepted", 0), offered,
+                                                       counters.get("projected", 0))
         for robot, status in list(self._robots.items()):  # a zenoh thread adds robots
             out.holds += status.holds
             out.limit_hits += status.limit_hits

@@ -56,8 +56,8 @@ fixed_joints:
 limits:
   position_margin: 0.07
   position_margin_source: >-
-    PAL safety_controller soft limits (tiago_description arm.urdf.xacro / wrist.urdf.xacro, see
-    /work/shared/facts/hardware.md 2.2): eps 0.07 rad on arm joints 1-4 and 0.02 rad on the wrist
+    PAL safety_controller soft limits (pal-robotics/tiago_robot, tiago_description
+    arm.urdf.xacro / wrist.urdf.xacro): eps 0.07 rad on arm joints 1-4 and 0.02 rad on the wrist
     joints 5-7 (position_margin_per_joint), so that xcontrol never commands into PAL's
     soft-limit zone.
   position_margin_per_joint:

@@ -5,8 +5,8 @@ mock robot goes through the same factory, driver host, shield and Ruckig path as
 real robot it has its own limits (the profile's ``hardware_*`` limits, which sit outside the
 host's margins) and refuses a command that leaves the hardware position range or steps faster
 than the hardware velocity limit; a refusal latches a fault that the next state reports and that
-only :meth:`MockDriver.clear_fault` resets (issue 5: "it refuses and reports what a real robot
-would refuse").
+only :meth:`MockDriver.clear_fault` resets: it refuses and reports what a real robot would
+refuse.
 """
 
 from __future__ import annotations

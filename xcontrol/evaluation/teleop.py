@@ -311,6 +311,13 @@ def _accuracy(human: Motion, model: object, segments: tuple[str, ...], st: dict
     return out
 
 
+def _label(source: str) -> str:
+    """A short name of a motion for the table: the file name, or ``synthetic:SEED``."""
+    if source.startswith("synthetic reaching (seed="):
+        return "synthetic:" + source[len("synthetic reaching (seed="):].split(",")[0]
+    return Path(source).name if "/" in source else source[:28]
+
+
 def format_table(results: Sequence[TeleopResult]) -> str:
     """The results as an aligned text table (one row per motion and robot)."""
     head = ("motion", "robot", "targets", "applied %", "projected %", "refused", "STALE",
@@ -319,7 +326,7 @@ def format_table(results: Sequence[TeleopResult]) -> str:
     rows = [head]
     for r in results:
         refused = ", ".join(f"{k} {v}" for k, v in sorted(r.refused.items())) or "-"
-        rows.append((Path(r.motion).name if "/" in r.motion else r.motion[:28], r.robot,
+        rows.append((_label(r.motion), r.robot,
                      str(r.targets), f"{r.applied_pct:.1f}", f"{r.projected_pct:.1f}", refused,
                      str(r.stale_holds), f"{r.held_pct:.1f}", f"{r.max_step_over_vmax:.2f}",
                      f"{r.wrist_err_rms_m:.4f}", f"{r.wrist_err_p95_m:.4f}",

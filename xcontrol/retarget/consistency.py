@@ -87,6 +87,10 @@ class ConsistencyConfig:
             the latent output's joints, within the same step bound, until the keypoints agree.
         recover_start_m: Keypoint distance where the recovery starts [m].
         recover_full_m: Keypoint distance where it is at full weight [m].
+        recover_keypoint_scale: The keypoint weight's factor at full recovery [-]: far from
+            the goal the follower moves in joint space towards the latent output (around the
+            keep-out volumes, which keep their full weight) rather than down a keypoint
+            gradient that leads into the same local minimum.
         velocity_fraction: Published steps are at most this fraction of ``v_max * dt`` [-].
         max_dt_s: Longest frame interval the step bound uses [s] (after a pause in the input
             the target moves on at the robot's speed, not in one jump).
@@ -102,6 +106,7 @@ class ConsistencyConfig:
     recover_weight: float = 30.0
     recover_start_m: float = 0.03
     recover_full_m: float = 0.15
+    recover_keypoint_scale: float = 0.1
     velocity_fraction: float = 0.9
     max_dt_s: float = 0.1
 
@@ -120,6 +125,10 @@ class ConsistencyConfig:
         if not (math.isfinite(self.recover_weight) and 0.0 <= self.recover_weight <= 1e3):
             raise ConfigError(f"consistency.recover_weight: must be in [0, 1000], got "
                               f"{self.recover_weight!r}")
+        if not (math.isfinite(self.recover_keypoint_scale)
+                and 0.0 < self.recover_keypoint_scale <= 1.0):
+            raise ConfigError(f"consistency.recover_keypoint_scale: must be in (0, 1], got "
+                              f"{self.recover_keypoint_scale!r}")
         if not (0.0 <= self.recover_start_m < self.recover_full_m <= 1.0):
             raise ConfigError(f"consistency: need 0 <= recover_start_m < recover_full_m <= 1 "
                               f"[m], got {self.recover_start_m!r}, {self.recover_full_m!r}")
@@ -210,17 +219,18 @@ class TargetFollower:
         bound = self.cfg.velocity_fraction * self.velocity * dt
         lo = np.maximum(self.lower, prev - bound)
         hi = np.minimum(self.upper, prev + bound)
-        prior = self._prior_weight(prev, q_lat)
+        prior, kp_scale = self._recovery(prev, q_lat)
         goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
         # Candidate A stays on the previous branch; candidate B starts from the point of the
         # step box nearest the latent output (its branch, as far as the robot can go in dt).
         # B wins only if it is clearly closer in keypoints: a latent branch swap with the same
         # keypoints never wins, a follower held in a local minimum (a joint at its limit) is
         # led out along the latent output's branch.
-        q = self._boxed(prev, q_lat, prev, lo, hi, prior)
+        q = self._boxed(prev, q_lat, prev, lo, hi, prior, kp_scale)
         err_a = self._kp_error(q, goal)
         if err_a > self.cfg.switch_margin_m:   # B cannot win by the margin otherwise
-            cand_b = self._boxed(np.clip(q_lat, lo, hi), q_lat, prev, lo, hi, prior)
+            cand_b = self._boxed(np.clip(q_lat, lo, hi), q_lat, prev, lo, hi, prior,
+                                 kp_scale)
             if self._kp_error(cand_b, goal) < err_a - self.cfg.switch_margin_m:
                 q = cand_b
                 self.switched += 1
@@ -250,18 +260,20 @@ class TargetFollower:
         return feasible + lo * d
 
     def _boxed(self, start: np.ndarray, q_lat: np.ndarray, prev: np.ndarray, lo: np.ndarray,
-               hi: np.ndarray, prior: float) -> np.ndarray:
+               hi: np.ndarray, prior: float, kp_scale: float = 1.0) -> np.ndarray:
         """The objective's minimiser from ``start`` within the step box ``[lo, hi]``: solved
         freely, projected onto the box per joint, then solved again over the joints not at
         their bound."""
-        q = self._solve(start, q_lat, prev, step_weight=self.cfg.step_weight, prior=prior)
+        q = self._solve(start, q_lat, prev, step_weight=self.cfg.step_weight, prior=prior,
+                        kp_scale=kp_scale)
         over = (q < lo) | (q > hi)
         if over.any():
             self.shortened += 1
             q = np.clip(q, lo, hi)
             if (~over)[self.idx].any():
                 q = self._solve(q, q_lat, prev, step_weight=self.cfg.step_weight,
-                                prior=prior, fixed=over, lower=lo, upper=hi)
+                                prior=prior, fixed=over, lower=lo, upper=hi,
+                                kp_scale=kp_scale)
         return q
 
     def _kp_error(self, q: np.ndarray, goal: np.ndarray) -> float:
@@ -269,12 +281,14 @@ class TargetFollower:
         kp = self.model.keypoints_single(q)[self.kp_rows]  # type: ignore[attr-defined]
         return float(np.linalg.norm(kp - goal, axis=1).max()) if len(kp) else 0.0
 
-    def _prior_weight(self, prev: np.ndarray, q_lat: np.ndarray) -> float:
-        """``w_prior``, raised towards ``recover_weight`` while the previous target's keypoints
-        are far from the latent output's (see :class:`ConsistencyConfig`)."""
+    def _recovery(self, prev: np.ndarray, q_lat: np.ndarray) -> tuple[float, float]:
+        """``(w_prior, keypoint weight factor)``: the prior raised towards ``recover_weight``,
+        and the keypoint weight lowered to ``recover_keypoint_scale`` of itself, while the
+        previous target's keypoints are far from a feasible latent output's (see
+        :class:`ConsistencyConfig`)."""
         cfg = self.cfg
         if self.keep_out and self._depth(q_lat) > 0.0:
-            return cfg.prior_weight   # the latent pose is infeasible: a gap is expected
+            return cfg.prior_weight, 1.0   # the latent pose is infeasible: a gap is expected
         a = self.model.keypoints_single(prev)[self.kp_rows]  # type: ignore[attr-defined]
         b = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
         err = float(np.linalg.norm(a - b, axis=1).max()) if len(a) else 0.0
@@ -282,7 +296,8 @@ class TargetFollower:
                     0.0), 1.0)
         if f > 0.0:
             self.recovering += 1
-        return cfg.prior_weight + f * (cfg.recover_weight - cfg.prior_weight)
+        return (cfg.prior_weight + f * (cfg.recover_weight - cfg.prior_weight),
+                1.0 - f * (1.0 - cfg.recover_keypoint_scale))
 
     def _depth(self, q: np.ndarray) -> float:
         kp = self.model.keypoints_single(q)  # type: ignore[attr-defined]
@@ -294,7 +309,7 @@ class TargetFollower:
                step_weight: float, keypoints: bool = True, fixed: np.ndarray | None = None,
                lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                prior: float | None = None, iterations: int | None = None,
-               push_gain: float = 1.0) -> np.ndarray:
+               push_gain: float = 1.0, kp_scale: float = 1.0) -> np.ndarray:
         """Levenberg-Marquardt on the module docstring's objective over the commanded joints
         (less the ``fixed`` ones), from ``start``, each iterate clamped into ``[lower, upper]``
         (default: the position limits) and kept only if it lowers the objective (the keep-out
@@ -308,7 +323,7 @@ class TargetFollower:
         lower = self.lower if lower is None else lower
         upper = self.upper if upper is None else upper
         goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
-        w_kp2 = cfg.keypoint_weight ** 2 if keypoints else 0.0
+        w_kp2 = (kp_scale * cfg.keypoint_weight) ** 2 if keypoints else 0.0
         w_s2 = step_weight ** 2
         w_p2 = (cfg.prior_weight if prior is None else prior) ** 2
         w_ko2 = (push_gain * cfg.keep_out_weight) ** 2

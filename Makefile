@@ -21,6 +21,7 @@ demo: $(STAMP)
 	$(VENV)/bin/xcontrol up --config configs/demo.yaml --mock --duration 10
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check xcontrol drivers calibration configs tests sim_tests
 	$(PY) -m pytest -q -p no:cacheprovider
 
 clean-venv:

@@ -110,7 +110,7 @@ def test_add_robot_on_a_loaded_checkpoint(tmp_path, latent_file):
                           metadata={**meta, "added": "newbie"})
     again, meta2 = load_checkpoint(out, kind="latent", require_robots=("arm", "newbie"))
     assert again.robot_names == ("arm", "body_bot", "newbie") and meta2["added"] == "newbie"
-    assert all(torch.equal(a, b) for a, b in zip(core, again.core_parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(core, again.core_parameters(), strict=True))
     with torch.no_grad():
         assert torch.equal(again.encode_robot("newbie", q), model.encode_robot("newbie", q))
 
@@ -120,7 +120,8 @@ def test_save_accepts_a_state_dict_with_its_arch(tmp_path):
     path = save_checkpoint(tmp_path / "sd.pt", model.state_dict(), kind="latent",
                            arch=model.arch(), metadata={})
     loaded, _ = load_checkpoint(path, kind="latent")
-    assert all(torch.equal(a, b) for a, b in zip(loaded.parameters(), model.parameters()))
+    assert all(torch.equal(a, b)
+               for a, b in zip(loaded.parameters(), model.parameters(), strict=True))
     with pytest.raises(CheckpointError, match="arch is required when saving a state_dict"):
         save_checkpoint(tmp_path / "x.pt", model.state_dict(), kind="latent")
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from tiny_models import tiny_models
+
 from xcontrol.errors import MotionFormatError
 from xcontrol.human.motion import Motion
 from xcontrol.human.synthetic import reaching_motion

@@ -137,13 +137,13 @@ def test_body_frame_needs_hips_or_shoulders():
 
 
 def test_standing_filled_keeps_the_given_segments_and_stands_the_others():
+    from xcontrol.human.synthetic import reaching_motion
     from xcontrol.representation.features import (
         SEGMENT_SLICES,
         human_features,
         standing_features,
         standing_filled,
     )
-    from xcontrol.human.synthetic import reaching_motion
 
     feats = human_features(np.array(reaching_motion(1, fps=30.0, seed=2).keypoints[:5]))
     arm = standing_filled({"RA": feats["RA"]})

@@ -25,7 +25,8 @@ import pytest
 import pytorch_kinematics as pk
 import torch
 
-URDF = Path(str(importlib.resources.files("xcontrol"))) / "robots" / "descriptions" / "kinova_gen3.urdf"
+URDF = (Path(str(importlib.resources.files("xcontrol"))) / "robots" / "descriptions"
+        / "kinova_gen3.urdf")
 JOINTS = [f"joint_{i}" for i in range(1, 8)]
 PI = np.pi
 
@@ -176,7 +177,7 @@ def test_profile_maps_the_candle_to_forward_and_bounds_the_continuous_joints():
 
     model = load_robot("kinova_gen3", dtype=torch.float64)
     assert model.joint_names == tuple(JOINTS)
-    kp = dict(zip(model.keypoint_names, model.keypoints_single(np.zeros(7))))
+    kp = dict(zip(model.keypoint_names, model.keypoints_single(np.zeros(7)), strict=True))
     # Body frame = base_link pitched -90 deg: the candle (base +z) is straight forward (body +x).
     np.testing.assert_allclose(kp["r_wrist"], [1.1874, -0.0249, 0.0], atol=1e-3)
     np.testing.assert_allclose(kp["r_shoulder"], [0.2848, -0.0054, 0.0], atol=1e-3)

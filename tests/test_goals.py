@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from tiny_models import tiny_models
+
 from xcontrol.errors import GoalError
 from xcontrol.policy.goals import (
     GripperStep,

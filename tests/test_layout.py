@@ -28,8 +28,9 @@ def test_every_driver_folder_has_config_module_and_readme(folder):
 
 
 def test_registered_drivers_have_config_classes():
-    from xcontrol.control.driver import DriverConfig, driver_class, registered_drivers
     from xcontrol.drivers import load_builtin_drivers
+
+    from xcontrol.control.driver import DriverConfig, driver_class, registered_drivers
 
     load_builtin_drivers()
     names = registered_drivers()
@@ -46,7 +47,8 @@ def test_drivers_and_calibration_install_inside_the_xcontrol_namespace():
 
     assert Path(xcontrol.drivers.__file__).parent == DRIVERS
     assert Path(xcontrol.calibration.__file__).parent == REPO / "calibration"
-    code = "import importlib.util, sys; sys.exit(0 if importlib.util.find_spec('drivers') is None " \
+    code = "import importlib.util, sys; " \
+           "sys.exit(0 if importlib.util.find_spec('drivers') is None " \
            "and importlib.util.find_spec('calibration') is None else 1)"
     assert subprocess.run([sys.executable, "-c", code], cwd="/").returncode == 0, \
         "a generic top-level 'drivers' or 'calibration' module is importable"

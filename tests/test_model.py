@@ -277,9 +277,10 @@ def test_freeze_core_keeps_core_bit_identical_through_an_optimizer_step():
         opt.zero_grad()
         _robot_only_loss(model, "arm", gen).backward()
         opt.step()
-    assert all(torch.equal(a, b) for a, b in zip(core_before, model.core_parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(core_before, model.core_parameters(), strict=True))
     assert all(p.grad is None for p in model.core_parameters())
-    assert any(not torch.equal(a, b) for a, b in zip(robot_before, model.robot_parameters("arm")))
+    assert any(not torch.equal(a, b)
+               for a, b in zip(robot_before, model.robot_parameters("arm"), strict=True))
 
 
 def test_without_freeze_the_same_step_changes_the_core():
@@ -290,7 +291,8 @@ def test_without_freeze_the_same_step_changes_the_core():
     opt.zero_grad()
     _robot_only_loss(model, "arm", gen).backward()
     opt.step()
-    assert any(not torch.equal(a, b) for a, b in zip(core_before, model.core_parameters()))
+    assert any(not torch.equal(a, b)
+               for a, b in zip(core_before, model.core_parameters(), strict=True))
     model.freeze_core()
     model.freeze_core(False)
     assert not model.core_frozen and all(p.requires_grad for p in model.core_parameters())
@@ -356,7 +358,7 @@ def test_retargeter_matches_the_model(embed_layers, mask_absent):
     with torch.inference_mode():
         out = ret(x)
         expect = model.retarget_all(model.encode_human(x), targets)
-        for name, part in zip(targets, ret.split(out)):
+        for name, part in zip(targets, ret.split(out), strict=True):
             torch.testing.assert_close(part, expect[name], rtol=0, atol=1e-5)
             assert torch.equal(out[:, ret.slices[name]], part)
         # Robot-to-robot: the source's joints go through its E_r and E_X.
@@ -384,7 +386,7 @@ def test_a_robot_sources_absent_segments_take_the_fill(mask_absent):
         rt = model.export_inference(["legged", "bimanual"], source="arm", fill=fill)
         torch.testing.assert_close(rt.encode(q), filled, rtol=0, atol=1e-6)
         expect = model.retarget_all(filled, ["legged", "bimanual"])
-        for name, part in zip(rt.targets, rt.split(rt(q))):
+        for name, part in zip(rt.targets, rt.split(rt(q)), strict=True):
             torch.testing.assert_close(part, expect[name], rtol=0, atol=1e-5)
     coupled = tiny(coupled=True)
     zc = torch.rand(2, coupled.latent_dim)

@@ -295,7 +295,7 @@ def test_the_ik_polish_lowers_the_similarity_of_what_each_target_follows(tiny):
         _, feats = human_motion_features(p[None], KEYPOINTS, ("LA", "RA"))
         for robot, model, segs in ((TIAGO, "tiago_dual", ("RA",)),
                                    (KINOVA, "kinova_gen3", ("RA",))):
-            def cost(q, robot=robot, segs=segs):
+            def cost(q, robot=robot, segs=segs, feats=feats):
                 with torch.no_grad():
                     f = robot.features(torch.tensor(q[None], dtype=torch.float32))
                 return sum(float(similarity(feats, f, s, LATENT_IK_OMEGA)[0]) for s in segs)

@@ -157,7 +157,7 @@ def test_loss_decreases_when_fitting_a_synthetic_mapping():
     baseline = (d_te - d_tr.mean(0)).pow(2).sum(1).mean().item()  # predict the mean
     start = held_out_error()
     losses = []
-    for step in range(300):
+    for _ in range(300):
         idx = torch.randint(0, 2048, (128,), generator=gen)
         d_hat, mu, logvar = policy(z_tr[idx], v_tr[idx], d_tr[idx], generator=gen)
         loss = policy.loss(d_tr[idx], d_hat, mu, logvar)

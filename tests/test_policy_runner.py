@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from tiny_models import tiny_models
+
 from xcontrol.errors import CheckpointError, GoalError, XControlError
 from xcontrol.model.checkpoint import load_checkpoint
 from xcontrol.policy.runner import PolicyRunner, PolicySpec, RefineConfig, arm_segment, load_policy
@@ -133,7 +133,7 @@ def test_a_refined_path_stays_in_the_workspace_box_where_the_policy_path_did(mod
     assert runner.workspace is not None
     q0, goals = _trials(runner, 24, seed=7)
     kinds = set()
-    for q, g in zip(q0.double().numpy(), goals.double().numpy()):
+    for q, g in zip(q0.double().numpy(), goals.double().numpy(), strict=True):
         if not runner._inside(g[None]):
             continue
         plain = runner.run(q, g, 1.0, validate=False)
@@ -153,7 +153,7 @@ def test_the_refinement_ramp_keeps_the_correction_within_velocity_limits(models)
     q0, goals = _trials(runner, 6, seed=5)
     vmax = np.asarray(runner.robot.limits.velocity)[runner.joints]
     checked = 0
-    for q, g in zip(q0.double().numpy(), goals.double().numpy()):
+    for q, g in zip(q0.double().numpy(), goals.double().numpy(), strict=True):
         plain = runner.run(q, g, 2.0, validate=False)
         refined = runner.run(q, g, 2.0, validate=False, refine=True)
         assert refined.error_m <= plain.error_m

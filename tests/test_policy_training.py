@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from tiny_models import TINY_POLICY, TinyModels, _quiet, tiny_models
+
 from xcontrol.errors import CheckpointError, ConfigError
 from xcontrol.human.synthetic import reaching_motion
 from xcontrol.model.checkpoint import load_checkpoint

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from tiny_models import tiny_models
+
 from xcontrol.errors import XControlError
 from xcontrol.evaluation.reach import evaluate_reach, format_report, sample_trials
 from xcontrol.policy.runner import PolicyRunner

@@ -46,7 +46,7 @@ def test_profile_commands_exactly_the_two_arms_in_order(profile):
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_arm_limits_match_pal_before_the_margin(profile, side):
     lim = profile.limits.subset([f"arm_{side}_{i}_joint" for i in range(1, 8)])
-    lower, upper, velocity = (np.array(col) for col in zip(*PAL_ARM))
+    lower, upper, velocity = (np.array(col) for col in zip(*PAL_ARM, strict=True))
     np.testing.assert_allclose(lim.hardware_lower, lower, atol=1e-3)
     np.testing.assert_allclose(lim.hardware_upper, upper, atol=1e-3)
     np.testing.assert_allclose(lim.hardware_velocity, velocity, rtol=0, atol=1e-9)

@@ -9,6 +9,7 @@ import torch
 from xcontrol.errors import CheckpointError, ConfigError
 from xcontrol.model.checkpoint import load_checkpoint
 from xcontrol.retarget.latent import LatentRetargeter
+from xcontrol.robots.catalog import load_robot
 from xcontrol.training.config import (
     AdaptConfig,
     BatchConfig,
@@ -18,7 +19,6 @@ from xcontrol.training.config import (
     TrainConfig,
     load_train_config,
 )
-from xcontrol.robots.catalog import load_robot
 from xcontrol.training.data import HumanData, featurize
 from xcontrol.training.latent import LatentTrainer, add_robot, robot_spec, train_latent
 from xcontrol.training.progress import Progress
@@ -109,7 +109,8 @@ def test_cosine_schedule_runs_from_lr_to_lr_final_and_is_constant_without_it():
     t = trainer(lr=1e-3, lr_final=1e-4)
     lrs = [t.learning_rate(i) for i in range(101)]
     assert lrs[0] == pytest.approx(1e-3) and lrs[-1] == pytest.approx(1e-4)
-    assert lrs[50] == pytest.approx(5.5e-4) and all(a >= b for a, b in zip(lrs, lrs[1:]))
+    assert lrs[50] == pytest.approx(5.5e-4) and all(a >= b for a, b in
+                                                    zip(lrs, lrs[1:], strict=False))
     t.step()
     assert t.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
     assert {trainer().learning_rate(i) for i in (0, 50, 100)} == {1e-3}

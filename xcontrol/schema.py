@@ -87,9 +87,10 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}: expected a list, got {value!r}")
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
-                raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}: {value!r}")
+                raise ConfigError(f"{where}: expected {len(args)} items, "
+                                  f"got {len(value)}: {value!r}")
             return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in
-                         enumerate(zip(args, value)))
+                         enumerate(zip(args, value, strict=True)))
         item = args[0] if args else Any
         out = [_convert(item, v, f"{where}[{i}]") for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out

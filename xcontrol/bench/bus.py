@@ -300,8 +300,6 @@ def _lost(samples: list[int], sent: int, warm: int) -> dict[str, float]:
 def _paced(tx: Any, rx: Any, port: int, keys: Keys, count: int) -> dict[str, dict[str, float]]:
     """HumanPose hops every 1/PACED_HZ s: to ``rx`` in this process and to a probe process
     joining the sessions on ``port``, both recording every message."""
-    import multiprocessing as mp
-
     from xcontrol.bus.qos import POSE
     from xcontrol.bus.session import Publisher, Subscriber
     from xcontrol.testing import loopback_config

@@ -77,13 +77,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_retarget(args: argparse.Namespace) -> int:
+    import torch
+
     from xcontrol.errors import XControlError
     from xcontrol.evaluation.retarget import aggregate, evaluate_pair, format_table
     from xcontrol.human.io import load_motion
     from xcontrol.retarget import METHODS
     from xcontrol.retarget.latent import LatentRetargeter
-
-    import torch
 
     torch.set_num_threads(max(1, args.threads))
     targets = [t for t in args.targets.split(",") if t]

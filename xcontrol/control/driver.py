@@ -21,17 +21,16 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import types
 import typing
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar, TypeVar, Union
+from typing import Any, ClassVar, TypeVar
 
 from xcontrol.control.timing import Clock, MonotonicClock
 from xcontrol.control.types import AppliedCommand, JointState
 from xcontrol.errors import ConfigError, DriverError, DriverNotConnected
-from xcontrol.schema import build
 from xcontrol.robots.limits import JointLimits
+from xcontrol.schema import build
 
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])

@@ -4,10 +4,10 @@ For a human source, each motion's keypoints give the reference features; for a r
 the source motion is the latent retargeting of the human clip to that robot (as in the paper),
 and its FK gives the reference. A robot source enters the latent space through its embedding
 E_r (``via="embedding"``, the paper) or through its FK keypoints and E_h (``via="keypoints"``,
-the retarget node's mirroring path when an alignment connects the two robots). The target's joints (latent model or IK baseline) go through FK
-and the metrics compare the two feature sets over the segments both have:
-RS (Eq. 1), mean limb angle [deg], NDS [arm lengths], NVS [arm lengths/s at the motion's frame
-rate] and the retargeting time per frame [ms].
+the retarget node's mirroring path when an alignment connects the two robots). The target's
+joints (latent model or IK baseline) go through FK and the metrics compare the two feature sets
+over the segments both have: RS (Eq. 1), mean limb angle [deg], NDS [arm lengths], NVS [arm
+lengths/s at the motion's frame rate] and the retargeting time per frame [ms].
 """
 
 from __future__ import annotations

@@ -141,6 +141,8 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
     Returns:
         One :class:`TeleopResult` per robot.
     """
+    import torch
+
     from xcontrol.capture.sources import MotionSource
     from xcontrol.control.host import HostConfig
     from xcontrol.control.smoothing import Smoother
@@ -149,8 +151,6 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
     from xcontrol.nodes.driver import DriverNodeConfig, LimitsConfig, build_host
     from xcontrol.nodes.retarget import RetargetConfig, RetargetPlan, RetargetSummary
     from xcontrol.robots.catalog import load_robot
-
-    import torch
 
     torch.set_num_threads(1)  # as the retarget node runs (one core, no spinning workers)
     if not (math.isfinite(input_hz) and 1.0 <= input_hz <= 1000.0):

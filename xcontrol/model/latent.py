@@ -115,7 +115,7 @@ class RobotSpec:
             if not all(math.isfinite(v) for v in values):
                 raise RobotModelError(f"{who}: {attr} has non-finite values {list(values)}")
             object.__setattr__(self, attr, values)
-        for i, (lo, hi) in enumerate(zip(self.lower, self.upper)):
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
             if not lo < hi:
                 raise RobotModelError(f"{who}: joint {i} lower limit {lo} is not below its "
                                       f"upper limit {hi}")
@@ -481,7 +481,7 @@ class LatentSpaceModel(nn.Module):
         if self.coupled:
             return {COUPLED_SPACE: z}
         parts = torch.split(z, self.subspace_dim, dim=1)
-        return dict(zip(self.segments, parts))
+        return dict(zip(self.segments, parts, strict=True))
 
     def segment_slice(self, segment: str) -> slice:
         """Columns of segment ``segment`` in a latent ``(B, latent_dim)`` (both variants: in
@@ -752,7 +752,7 @@ class Retargeter(nn.Module):
         self.out_dim = sum(self.dofs)
         offsets = np.cumsum((0,) + self.dofs)
         self.slices = {n: slice(int(a), int(b))
-                       for n, a, b in zip(self.targets, offsets[:-1], offsets[1:])}
+                       for n, a, b in zip(self.targets, offsets[:-1], offsets[1:], strict=False)}
         self._acts = {"enc": [a for _, _, a in encoder], "dec": [a for _, _, a in decoder],
                       "head": [a for _, _, a in heads]}
         for prefix, steps in (("enc", encoder), ("dec", decoder), ("head", heads)):

@@ -525,7 +525,6 @@ def run(cfg: RetargetConfig, session: zenoh.Session, stop: threading.Event, *,
     lv: Any = None
     stats: StatsReporter | None = None
     counts: dict[str, int] = {}
-    t0 = clock.now()
     try:
         targets = {t: publisher_for(session, keys, t, "target", sender=name)
                    for t in cfg.targets}

@@ -430,7 +430,7 @@ def run_sequence(seq: GoalSequence, runners: Mapping[str, PolicyRunner],
     latent: np.ndarray | None = None
     latent_arm = ""
     stopped = False
-    for step, goal in zip(seq.steps, goals):
+    for step, goal in zip(seq.steps, goals, strict=True):
         if stopped:
             results.append(StepResult(step.index, _kind(step), "skipped"))
             continue

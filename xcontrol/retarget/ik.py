@@ -26,7 +26,6 @@ from xcontrol.representation.features import SegmentFeatures
 from xcontrol.representation.metrics import similarity
 from xcontrol.robots.model import RobotModel
 
-
 #: The EE weight of the ``latent+ik`` polish (the IK baseline keeps the paper's omega = 1).
 LATENT_IK_OMEGA = 0.5
 

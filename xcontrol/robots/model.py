@@ -150,9 +150,9 @@ class RobotModel:
         A, B, C, parent, qidx, revolute, axes = [], [], [], [], [], [], []
         for j in kept:
             pn, P = anchor[j.parent]
-            O = P @ joint_origin(j)
+            Tj = P @ joint_origin(j)
             if j.type == "fixed":
-                anchor[j.child] = (pn, O)
+                anchor[j.child] = (pn, Tj)
                 continue
             axis = np.asarray(j.axis, dtype=np.float64)
             axis = axis / np.linalg.norm(axis)
@@ -160,13 +160,13 @@ class RobotModel:
                 K = np.zeros((4, 4))
                 K[:3, :3] = [[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]],
                              [-axis[1], axis[0], 0]]
-                Bi, Ci = O @ K, O @ (K @ K)
+                Bi, Ci = Tj @ K, Tj @ (K @ K)
             else:
                 D = np.zeros((4, 4))
                 D[:3, 3] = axis
-                Bi, Ci = O @ D, np.zeros((4, 4))
+                Bi, Ci = Tj @ D, np.zeros((4, 4))
             anchor[j.child] = (len(A), np.eye(4))
-            A.append(O)
+            A.append(Tj)
             B.append(Bi)
             C.append(Ci)
             parent.append(pn)

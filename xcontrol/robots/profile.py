@@ -33,9 +33,9 @@ ROBOT_PATH_ENV = "XCONTROL_ROBOT_PATH"
 
 _TOP_KEYS = {"name", "description", "urdf", "body_frame", "segments", "keypoints", "home",
              "fixed_joints", "limits", "workspace", "keep_out", "gripper", "notes"}
-_LIMIT_KEYS = {"position_margin", "position_margin_source", "position_margin_per_joint", "continuous_range",
-               "continuous_range_source", "velocity_scale", "velocity_source", "acceleration",
-               "jerk", "overrides"}
+_LIMIT_KEYS = {"position_margin", "position_margin_source", "position_margin_per_joint",
+               "continuous_range", "continuous_range_source", "velocity_scale", "velocity_source",
+               "acceleration", "jerk", "overrides"}
 _OVERRIDE_KEYS = {"lower", "upper", "velocity", "acceleration", "jerk", "source"}
 
 
@@ -250,7 +250,8 @@ def load_profile(name_or_path: str | Path) -> RobotProfile:
     keypoints: dict[str, str] = {}
     for kp, link in kp_raw.items():
         if kp not in KEYPOINTS:
-            raise RobotModelError(f"{where}: unknown keypoint {kp!r}; known: {', '.join(KEYPOINTS)}")
+            raise RobotModelError(f"{where}: unknown keypoint {kp!r}; "
+                                  f"known: {', '.join(KEYPOINTS)}")
         if link not in urdf.links:
             raise RobotModelError(f"{where}: keypoints.{kp}: link {link!r} is not in {urdf_path}")
         urdf.path_joints(origin_link, link)  # raises if not below the origin link
@@ -291,7 +292,7 @@ def load_profile(name_or_path: str | Path) -> RobotProfile:
             raise RobotModelError(f"{where}: workspace.{seg} needs exactly 'min' and 'max'")
         lo = tuple(_number(v, f"{where}: workspace.{seg}.min") for v in box["min"])
         hi = tuple(_number(v, f"{where}: workspace.{seg}.max") for v in box["max"])
-        if len(lo) != 3 or len(hi) != 3 or not all(a < b for a, b in zip(lo, hi)):
+        if len(lo) != 3 or len(hi) != 3 or not all(a < b for a, b in zip(lo, hi, strict=True)):
             raise RobotModelError(f"{where}: workspace.{seg}: min and max must be 3 numbers [m] "
                                   "with min < max")
         workspace[seg] = WorkspaceBox(lo, hi)

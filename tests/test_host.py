@@ -632,3 +632,38 @@ def test_repeated_ruckig_failures_brake_then_latch_the_estop() -> None:
     ex = difference_excess(rig.positions, DT, rig.limits)
     assert all(e.max() == 0.0 for e in ex.values())
     assert rig.host.counters()["ruckig_errors"] >= 25
+
+
+def test_joints_the_backend_does_not_command_follow_where_they_are() -> None:
+    """A backend that drives one arm of two (TIAGo with ``arms: [right]``) reports the other
+    arm where it is; the host follows the measured values there, whatever the target says, and
+    never faults on tracking them."""
+    from xcontrol.drivers.mock.mock import MockDriver
+
+    class OneArm(MockDriver):
+        @property
+        def commanded_joints(self) -> np.ndarray:
+            mask = np.zeros(self.limits.dof, dtype=bool)
+            mask[7:] = True
+            return mask
+
+    lim = dual_arm_like()
+    clock = FakeClock()
+    start = np.full(14, 0.2)
+    driver = OneArm(make_driver({"type": "mock", "lag_s": 0.0, "latency_ticks": 0,
+                                 "initial_q": tuple(start)}, limits=lim).config,
+                    limits=lim, clock=clock)
+    driver.connect()
+    host = DriverHost(driver, lim, HostConfig(rate_hz=RATE), clock=clock)
+    target = np.full(14, 0.2)
+    target[:7] = 0.8                                   # the uncommanded arm: ignored
+    target[7:] = 0.3
+    for k in range(int(2 * RATE)):
+        if k % 10 == 0:
+            host.set_target(JointTarget(q=target, seq=k + 1))
+        host.step()
+        clock.advance(DT)
+    assert host.status is HostStatus.OK and host.fault_reason == ""
+    np.testing.assert_allclose(host.target[:7], 0.2, atol=1e-12)
+    np.testing.assert_allclose(host.commanded[0][7:], 0.3, atol=1e-6)
+    np.testing.assert_allclose(host.commanded[0][:7], 0.2, atol=1e-9)

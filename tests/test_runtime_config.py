@@ -7,6 +7,7 @@ import copy
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from tiny_models import tiny_models
@@ -429,3 +430,19 @@ def test_limits_config_refuses_bad_values(kwargs, pattern):
 def test_hardware_driver_configs_validate_their_fields(section, pattern):
     with pytest.raises(ConfigError, match=pattern):
         driver_config(section, "cfg.yaml: robots.r.driver")
+
+
+def test_the_retarget_node_gets_each_targets_deployment_velocity_limits(tiny):
+    """The step bound of temporal consistency is the one the driver host enforces: the
+    profile's velocity limits made stricter by the robot's ``limits:``."""
+    data = demo_dict()
+    data["robots"]["tiago_dual"]["limits"] = {"velocity_scale": 0.5}
+    cfg = parse(data)
+    got = cfg.nodes["retarget"].config.velocity_limits
+    tiago = load_profile("tiago_dual").limits.velocity
+    kinova = load_profile("kinova_gen3").limits.velocity
+    np.testing.assert_allclose(got["tiago_dual"], 0.5 * tiago)
+    np.testing.assert_allclose(got["kinova_gen3"], kinova)
+    data["nodes"]["retarget"]["velocity_limits"] = {"tiago_dual": [1.0] * 14}
+    with pytest.raises(ConfigError, match="velocity_limits: set by the runtime"):
+        parse(data)

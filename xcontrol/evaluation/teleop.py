@@ -157,9 +157,11 @@ def evaluate_teleop(motion: Motion, robots: Sequence[str], *,
         raise XControlError(f"input rate must be in [1, 1000] Hz, got {input_hz}")
     robots = tuple(robots)
     segments = dict(segments or {})
+    limits = {r: LimitsConfig(velocity_scale=velocity_scale).apply(load_robot(r).limits)
+              for r in robots}
     cfg = RetargetConfig(targets=robots, human="operator", checkpoint=checkpoint,
                          segments=segments,
-                         velocity_scale=dict.fromkeys(robots, velocity_scale))
+                         velocity_limits={r: tuple(lim.velocity) for r, lim in limits.items()})
     plan = RetargetPlan(cfg)
     clock = FakeClock(0.0)
     hosts, models, ideal, followed, arms = {}, {}, {}, {}, {}

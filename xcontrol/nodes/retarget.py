@@ -102,8 +102,10 @@ class RetargetConfig:
         alignment: The deployment's frames (filled in by the runtime from ``alignment:``).
         profiles: ``{robot: profile}`` of the deployment's robots (filled in by the runtime
             from ``robots:``); a robot not listed is its own profile.
-        velocity_scale: ``{robot: factor}``: the deployment's ``limits.velocity_scale`` of each
-            target (filled in by the runtime), so the step bound is the robot's actual one.
+        velocity_limits: ``{robot: (dof,) [rad/s]}``: each target's velocity limits as the
+            deployment sets them (the profile's made stricter by its ``limits:``; filled in by
+            the runtime), so the step bound is the one its driver host enforces; a robot not
+            listed uses its profile's.
     """
 
     targets: tuple[str, ...]
@@ -122,7 +124,7 @@ class RetargetConfig:
     stats_period_s: float = 1.0
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     profiles: dict[str, str] = field(default_factory=dict)
-    velocity_scale: dict[str, float] = field(default_factory=dict)
+    velocity_limits: dict[str, tuple[float, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if (self.human is None) == (self.robot is None):
@@ -172,9 +174,10 @@ class RetargetConfig:
             if self.via not in ROBOT_PATHS:
                 raise ConfigError(f"via: must be one of {', '.join(ROBOT_PATHS)}, got "
                                   f"{self.via!r}")
-        for robot, f in self.velocity_scale.items():
-            if isinstance(f, bool) or not (isinstance(f, (int, float)) and 0.0 < f <= 1.0):
-                raise ConfigError(f"velocity_scale.{robot}: must be in (0, 1], got {f!r}")
+        for robot, v in self.velocity_limits.items():
+            if not all(isinstance(x, (int, float)) and math.isfinite(x) and x > 0 for x in v):
+                raise ConfigError(f"velocity_limits.{robot}: must be positive numbers [rad/s], "
+                                  f"got {list(v)!r}")
         if isinstance(self.threads, bool) or not 1 <= self.threads <= 64:
             raise ConfigError(f"threads: must be an integer in [1, 64], got {self.threads!r}")
         if not (math.isfinite(self.stats_period_s) and self.stats_period_s > 0.0):
@@ -333,9 +336,11 @@ class RetargetPlan:
 
             for t in self.targets:
                 m = self.models[t]
-                scale = float(cfg.velocity_scale.get(t, 1.0))
-                self.followers[t] = TargetFollower(m, self.followed[t],
-                                                   np.asarray(m.limits.velocity) * scale)
+                vel = np.asarray(cfg.velocity_limits.get(t, m.limits.velocity), dtype=float)
+                if vel.shape != (m.dof,):
+                    raise ConfigError(f"velocity_limits.{t}: {vel.size} values, robot {t} has "
+                                      f"{m.dof} joints")
+                self.followers[t] = TargetFollower(m, self.followed[t], vel)
         self._last_t: float | None = None
         if cfg.robot is not None:
             src = self.models[cfg.robot]

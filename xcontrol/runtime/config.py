@@ -77,7 +77,7 @@ _TOP_KEYS = ("name", "bus", "supervisor", "alignment", "robots", "nodes", "remot
 _ROBOT_KEYS = ("profile", "driver", "mock", "host", "limits", "workspace", "state_rate_hz",
                "status_rate_hz", "applied_rate_hz", "restart")
 #: Node-config fields the runtime fills in; a config may not set them.
-_INJECTED = ("node_name", "alignment", "profiles")
+_INJECTED = ("node_name", "alignment", "profiles", "velocity_limits")
 #: Host timeouts above this are only plausible in milliseconds [s].
 _MAX_TIMEOUT_S = 1.0
 #: Joint values beyond this are only plausible in degrees [rad].
@@ -452,7 +452,8 @@ _PATH_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 def _parse_node(name: str, data: Any, source: str, base: Path,
-                alignment: AlignmentConfig, profiles: dict[str, str]) -> NodeSpec:
+                alignment: AlignmentConfig, profiles: dict[str, str],
+                velocities: dict[str, tuple[float, ...]]) -> NodeSpec:
     from xcontrol.bus.keys import is_valid_name
 
     where = _where(source, f"nodes.{name}")
@@ -471,7 +472,7 @@ def _parse_node(name: str, data: Any, source: str, base: Path,
         if key in data:
             raise ConfigError(f"{where}.{key}: set by the runtime (the node's name is its key; "
                               "frames come from the top-level alignment section, profiles "
-                              "from the robots section)")
+                              "and velocity limits from the robots section)")
     for key in _PATH_FIELDS[kind]:
         if key in data:
             data[key] = _resolve(data[key], base)
@@ -479,6 +480,9 @@ def _parse_node(name: str, data: Any, source: str, base: Path,
     cfg = _build(cls, {**data, "node_name": name}, where)
     if kind in ("retarget", "policy"):
         cfg = dataclasses.replace(cfg, alignment=alignment, profiles=dict(profiles))
+    if kind == "retarget":
+        cfg = dataclasses.replace(cfg, velocity_limits={r: v for r, v in velocities.items()
+                                                        if r in cfg.targets})
     return NodeSpec(name=name, kind=kind, config=cfg, restart=restart)
 
 
@@ -519,7 +523,12 @@ def parse_config(data: Any, source: str = "<python>", base_dir: str | Path | Non
     robots = {str(n): _parse_robot(str(n), d, source, base) for n, d in raw_robots.items()}
     raw_nodes = _mapping(top.get("nodes"), _where(source, "nodes"), "nodes")
     profiles = {n: r.profile for n, r in robots.items()}
-    nodes = {str(n): _parse_node(str(n), d, source, base, alignment, profiles)
+    # The velocity limits each driver host enforces, for the retarget node's step bound.
+    from xcontrol.robots.profile import load_profile
+
+    velocities = {n: tuple(float(v) for v in r.node.limits.apply(load_profile(r.profile).limits)
+                           .velocity) for n, r in robots.items()}
+    nodes = {str(n): _parse_node(str(n), d, source, base, alignment, profiles, velocities)
              for n, d in raw_nodes.items()}
     return RuntimeConfig(source=source, name=name, bus=bus, supervisor=supervisor,
                          alignment=alignment, robots=robots, nodes=nodes, remote=remote)

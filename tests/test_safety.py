@@ -225,3 +225,24 @@ def test_shield_config_rejects(d, message) -> None:
     with pytest.raises(ConfigError) as e:
         ShieldConfig.from_dict(d, where="x.yaml:shield")
     assert message in str(e.value)
+
+
+@pytest.mark.parametrize("q, dt, reason", [
+    ([0.0, 0.0], 0.004, ""),
+    ([0.0, 0.0, 0.0], 0.004, "malformed command (shape (3,), expected (2,))"),
+    ([np.nan, 0.0], 0.004, "non-finite command"),
+    ([0.0, 3.5], 0.004, "position 3.500000 of b outside the hardware range [-3.0000, 3.0000]"),
+    ([-1.6, 0.0], 0.004, "position -1.600000 of a outside the hardware range"),
+    ([0.0, 0.0], 0.0, "command period dt_s=0.0 is not positive"),
+])
+def test_hardware_refusal_table(q, dt, reason) -> None:
+    from xcontrol.control.safety import hardware_refusal
+
+    lim = JointLimits(names=("a", "b"), lower=[-1.4, -2.9], upper=[1.4, 2.9],
+                      velocity=[1.0, 1.0], acceleration=[1.0, 1.0], jerk=[1.0, 1.0],
+                      hardware_lower=[-1.5, -3.0], hardware_upper=[1.5, 3.0],
+                      hardware_velocity=[1.0, 1.0])
+    mid = 0.5 * (lim.hardware_lower + lim.hardware_upper)
+    half = 0.5 * (lim.hardware_upper - lim.hardware_lower)
+    got = hardware_refusal(np.asarray(q, dtype=float), dt, lim, mid, half)
+    assert (got == "") if not reason else got.startswith(reason), got

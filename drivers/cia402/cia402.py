@@ -58,6 +58,7 @@ from xcontrol.drivers.cia402.config_cia402 import Cia402Config, Cia402JointConfi
 from xcontrol.drivers.cia402.objects import State402
 
 from xcontrol.control.driver import Driver, register_driver, requires_connected
+from xcontrol.control.safety import hardware_refusal
 from xcontrol.control.timing import Clock
 from xcontrol.control.types import AppliedCommand, JointState
 from xcontrol.errors import ConfigError, DriverError
@@ -766,19 +767,11 @@ class Cia402Driver(Driver):
         if not self._enabled:
             return "drives not enabled (no valid state yet)"
         q = cmd.q
-        n = self._n
         lim = self.limits
-        if q.shape != (n,):
-            return f"malformed command (shape {q.shape}, expected ({n},))"
-        if np.count_nonzero(np.abs(q - self._hw_mid) <= self._hw_half) != n:
-            if not np.isfinite(q).all():
-                return f"non-finite command {q.tolist()}"
-            j = int(np.flatnonzero(np.abs(q - self._hw_mid) > self._hw_half)[0])
-            return (f"position {q[j]:.6f} of {lim.names[j]} outside the hardware range "
-                    f"[{lim.hardware_lower[j]:.4f}, {lim.hardware_upper[j]:.4f}]")
+        reason = hardware_refusal(q, cmd.dt_s, lim, self._hw_mid, self._hw_half)
+        if reason:
+            return reason
         dt = cmd.dt_s
-        if not dt > 0.0:
-            return f"command period dt_s={dt} is not positive"
         with self._lock:
             measured = self._dir * self._pos / self._cpr + self._off
         if self._first:

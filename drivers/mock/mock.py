@@ -17,6 +17,7 @@ import numpy as np
 from xcontrol.drivers.mock.config_mock import MockDriverConfig
 
 from xcontrol.control.driver import Driver, register_driver, requires_connected
+from xcontrol.control.safety import hardware_refusal
 from xcontrol.control.timing import Clock
 from xcontrol.control.types import AppliedCommand, JointState
 from xcontrol.errors import ConfigError, DriverError
@@ -214,18 +215,10 @@ class MockDriver(Driver):
         q = cmd.q
         if self._fault:
             return f"robot in fault ({self._fault})"
-        if q.shape != (lim.dof,):
-            return f"malformed command (shape {q.shape}, expected ({lim.dof},))"
-        # |q - mid| <= half-range is one check for "finite and inside the hardware range".
-        if np.count_nonzero(np.abs(q - self._hw_mid) <= self._hw_half) != lim.dof:
-            if not np.isfinite(q).all():
-                return f"non-finite command {q.tolist()}"
-            j = int(np.flatnonzero(np.abs(q - self._hw_mid) > self._hw_half)[0])
-            return (f"position {q[j]:.6f} of {lim.names[j]} outside the hardware range "
-                    f"[{lim.hardware_lower[j]:.4f}, {lim.hardware_upper[j]:.4f}]")
+        reason = hardware_refusal(q, cmd.dt_s, lim, self._hw_mid, self._hw_half)
+        if reason:
+            return reason
         dt = cmd.dt_s
-        if not dt > 0.0:
-            return f"command period dt_s={dt} is not positive"
         ref = self._q if self._first_cmd else self._last_cmd
         step = np.abs(q - ref)
         if dt != self._step_dt:

@@ -312,6 +312,38 @@ def workspace_violations(ee: Mapping[str, np.ndarray],
     return out
 
 
+def hardware_refusal(q: np.ndarray, dt_s: float, limits: JointLimits, mid: np.ndarray,
+                     half: np.ndarray) -> str:
+    """Why a backend refuses command ``q`` the way the robot itself would, or ``""``.
+
+    Checks, in order: the shape, finiteness and the hardware position range (one comparison,
+    ``|q - mid| <= half``), and a positive command period. Backends call it on every command,
+    so the range's middle and half-width are passed in, computed once.
+
+    Args:
+        q: Commanded positions, shape ``(n,)`` [rad] or [m].
+        dt_s: The command's period [s].
+        limits: The robot's limits (``hardware_lower`` / ``hardware_upper``).
+        mid: ``(hardware_lower + hardware_upper) / 2``, shape ``(n,)``.
+        half: ``(hardware_upper - hardware_lower) / 2``, shape ``(n,)``.
+
+    Returns:
+        The reason, naming the joint and the numbers, or ``""`` when the command is valid.
+    """
+    n = limits.dof
+    if q.shape != (n,):
+        return f"malformed command (shape {q.shape}, expected ({n},))"
+    if np.count_nonzero(np.abs(q - mid) <= half) != n:
+        if not np.isfinite(q).all():
+            return f"non-finite command {q.tolist()}"
+        j = int(np.flatnonzero(np.abs(q - mid) > half)[0])
+        return (f"position {q[j]:.6f} of {limits.names[j]} outside the hardware range "
+                f"[{limits.hardware_lower[j]:.4f}, {limits.hardware_upper[j]:.4f}]")
+    if not dt_s > 0.0:
+        return f"command period dt_s={dt_s} is not positive"
+    return ""
+
+
 def difference_bounds(limits: JointLimits, dt: float, rel_tol: float = REL_TOL) -> np.ndarray:
     """Bounds on the finite differences of commanded positions at period ``dt``.
 

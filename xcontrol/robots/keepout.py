@@ -117,9 +117,11 @@ def penetration(points: np.ndarray, lower: np.ndarray, upper: np.ndarray
     if lower.shape[0] == 0:
         depth[bad] = math.inf
         return depth, normal, box
-    # Distance to each face from inside: (P, V, 3) for the lower and the upper faces.
-    d_lo = p[:, None, :] - lower[None]
-    d_hi = upper[None] - p[:, None, :]
+    # Distance to each face from inside: (P, V, 3) for the lower and the upper faces (inf - inf
+    # for a non-finite point next to an unbounded side is NaN, and that point is set below).
+    with np.errstate(invalid="ignore"):
+        d_lo = p[:, None, :] - lower[None]
+        d_hi = upper[None] - p[:, None, :]
     inside = (d_lo > 0.0).all(axis=2) & (d_hi > 0.0).all(axis=2)       # (P, V)
     if inside.any():
         faces = np.concatenate([d_lo, d_hi], axis=2)                     # (P, V, 6)

@@ -69,11 +69,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     t.set_defaults(func=run_teleop)
-    try:
-        from xcontrol.evaluation import reach as _reach
-    except ImportError:  # the policy evaluation is optional until stage 2 is installed
-        return
-    _reach.add_parser(ev)
+    _add_reach(ev)
+
+
+def _add_reach(ev: argparse._SubParsersAction) -> None:
+    """``xcontrol eval reach`` (its handler imports torch only when it runs)."""
+    p = ev.add_parser("reach", help="goal reaching with the latent policy (DTG, steps/s)")
+    p.add_argument("--robot", required=True, help="robot (catalog name or profile YAML)")
+    p.add_argument("--arm", default="right", choices=("right", "left"), help="arm to move")
+    p.add_argument("--trials", type=int, default=1000, help="random trials (paper: 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of start poses and goals")
+    p.add_argument("--horizon", type=float, default=2.0, help="horizon of each reach [s]")
+    p.add_argument("--rate", type=float, help="control rate [Hz] (default: the policy's)")
+    p.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
+    p.add_argument("--policy", type=Path, help="policy checkpoint (default: shipped)")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=False,
+                   help="final latent refinement (beyond the paper); reports both")
+    p.add_argument("--sample", action="store_true",
+                   help="sample the policy noise (default: deterministic, w = 0)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: small per-step ops run fastest on one, and "
+                        "two oversubscribe a busy 2-core CPU)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run_reach)
+
 
 
 def run_retarget(args: argparse.Namespace) -> int:
@@ -171,3 +190,9 @@ def run_teleop(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(format_table(results) + "\n")
     return 0
+
+
+def _run_reach(args: argparse.Namespace) -> int:
+    from xcontrol.evaluation.reach import run
+
+    return run(args)

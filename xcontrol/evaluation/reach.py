@@ -23,7 +23,6 @@ import statistics
 import sys
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -169,28 +168,6 @@ def format_report(r: ReachReport) -> str:
     lines.append(f"  speed           {r.steps_per_s:.0f} policy steps/s (one trial), "
                  f"{r.batch_steps_per_s:.0f} trial-steps/s (batch)")
     return "\n".join(lines)
-
-
-def add_parser(ev: argparse._SubParsersAction) -> None:
-    """Add ``reach`` to the ``xcontrol eval`` subcommands."""
-    p = ev.add_parser("reach", help="goal reaching with the latent policy (DTG, steps/s)")
-    p.add_argument("--robot", required=True, help="robot (catalog name or profile YAML)")
-    p.add_argument("--arm", default="right", choices=("right", "left"), help="arm to move")
-    p.add_argument("--trials", type=int, default=1000, help="random trials (paper: 1000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of start poses and goals")
-    p.add_argument("--horizon", type=float, default=2.0, help="horizon of each reach [s]")
-    p.add_argument("--rate", type=float, help="control rate [Hz] (default: the policy's)")
-    p.add_argument("--checkpoint", type=Path, help="latent checkpoint (default: shipped)")
-    p.add_argument("--policy", type=Path, help="policy checkpoint (default: shipped)")
-    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=False,
-                   help="final latent refinement (beyond the paper); reports both")
-    p.add_argument("--sample", action="store_true",
-                   help="sample the policy noise (default: deterministic, w = 0)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch threads (default 1: small per-step ops run fastest on one, and "
-                        "two oversubscribe a busy 2-core CPU)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -37,6 +37,7 @@ import yaml
 from xcontrol.calibration.umeyama import umeyama
 
 from xcontrol.errors import CalibrationError
+from xcontrol.schema import safe_load
 
 #: The ``format`` value of calibration files this module reads and writes.
 FORMAT = "xcontrol-calibration/1"
@@ -161,7 +162,7 @@ def load_calibration(path: str | Path) -> Calibration:
     """Read and validate a calibration file (see the module docstring for the layout)."""
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        doc = safe_load(path.read_text(encoding="utf-8"))
     except OSError as e:
         raise CalibrationError(f"cannot read calibration {path}: {e}") from e
     except yaml.YAMLError as e:
@@ -264,7 +265,7 @@ def load_point_pairs(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if suffix not in (".yaml", ".yml"):
         raise CalibrationError(f"{path}: points file must be .yaml, .yml or .csv")
     try:
-        doc = yaml.safe_load(text)
+        doc = safe_load(text)
     except yaml.YAMLError as e:
         raise CalibrationError(f"{path}: not valid YAML: {e}") from e
     if isinstance(doc, dict) and set(doc) == {"pairs"}:

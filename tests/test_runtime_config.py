@@ -446,3 +446,20 @@ def test_the_retarget_node_gets_each_targets_deployment_velocity_limits(tiny):
     data["nodes"]["retarget"]["velocity_limits"] = {"tiago_dual": [1.0] * 14}
     with pytest.raises(ConfigError, match="velocity_limits: set by the runtime"):
         parse(data)
+
+
+@pytest.mark.parametrize("text, key", [
+    ("name: x\nrobots:\n  kinova_gen3: {driver: {type: mock}}\n"
+     "  kinova_gen3: {driver: {type: mock, lag_s: 0.5}}\n", "kinova_gen3"),
+    ("name: x\nname: y\nrobots:\n  kinova_gen3: {driver: {type: mock}}\n", "name"),
+    ("name: x\nrobots:\n  kinova_gen3:\n    driver: {type: mock, lag_s: 0.1, lag_s: 0.2}\n",
+     "lag_s"),
+])
+def test_duplicate_keys_are_refused_naming_the_file_key_and_lines(tmp_path, text, key):
+    """PyYAML keeps a repeated key's last value silently; xcontrol's loader refuses it."""
+    path = tmp_path / "dup.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(path, mock=True)
+    msg = str(e.value)
+    assert str(path) in msg and f"duplicate key {key!r}" in msg and "first on line" in msg

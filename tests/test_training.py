@@ -157,6 +157,23 @@ def test_resume_continues_from_the_saved_step(tmp_path):
     assert meta["steps"] == 7
 
 
+class _Payload:
+    """Unpickling this runs code (``__reduce__``): a resume must never do that."""
+
+    def __reduce__(self):
+        return (print, ("code ran while loading the state",))
+
+
+def test_resume_refuses_a_state_file_that_would_run_code(tmp_path, capsys):
+    out = tmp_path / "ck.pt"
+    train_latent(_cfg(2), out, progress=_progress(2))
+    state = out.with_name(out.name + ".state")
+    torch.save({"step": 2, "payload": _Payload()}, state)
+    with pytest.raises(CheckpointError, match="is not a training state xcontrol wrote"):
+        train_latent(_cfg(4), out, resume=True, progress=_progress(4))
+    assert "code ran" not in capsys.readouterr().out
+
+
 def test_add_robot_trains_only_the_new_embedding(tmp_path):
     base = tmp_path / "base.pt"
     train_latent(_cfg(4), base, progress=_progress(4))

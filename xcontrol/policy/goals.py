@@ -51,6 +51,7 @@ import numpy as np
 from xcontrol.errors import GoalError
 from xcontrol.representation.skeleton import ARM_BY_SIDE as ARMS  # arm names in goal files
 from xcontrol.representation.skeleton import ARM_SEGMENTS
+from xcontrol.schema import safe_load
 
 if TYPE_CHECKING:
     from xcontrol.policy.runner import PolicyRunner, RefineConfig
@@ -287,7 +288,7 @@ def load_goal_sequence(path: str | Path) -> GoalSequence:
     except OSError as e:
         raise GoalError(f"{path}: cannot be read: {e}") from e
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text)
     except yaml.YAMLError as e:
         raise GoalError(f"{path}: malformed YAML: {e}") from e
     return parse_goal_sequence(data, f"{path}:")

@@ -27,6 +27,7 @@ from xcontrol.representation.skeleton import KEYPOINTS, SEGMENTS, segment_keypoi
 from xcontrol.robots.keepout import KeepOut, load_keep_out
 from xcontrol.robots.limits import JointLimits
 from xcontrol.robots.urdf import MOVABLE, UrdfModel, parse_urdf
+from xcontrol.schema import safe_load
 
 #: Environment variable with extra folders of robot profiles (``os.pathsep``-separated).
 ROBOT_PATH_ENV = "XCONTROL_ROBOT_PATH"
@@ -192,7 +193,7 @@ def load_profile(name_or_path: str | Path) -> RobotProfile:
     path = find_profile(name_or_path)
     text = path.read_text()
     try:
-        raw = yaml.safe_load(text)
+        raw = safe_load(text)
     except yaml.YAMLError as e:
         raise RobotModelError(f"{path}: malformed YAML: {e}") from e
     where = str(path)

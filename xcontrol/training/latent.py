@@ -368,7 +368,13 @@ def train_latent(cfg: TrainConfig, out: Path, *, force: bool = False, resume: bo
             raise CheckpointError(f"cannot resume: {out} or its training state {state_file} "
                                   "is missing")
         model, meta = load_checkpoint(out, kind="latent")
-        state = torch.load(state_file, weights_only=False)
+        try:
+            # Tensors, numbers, strings and containers only: a state file cannot run code.
+            state = torch.load(state_file, map_location="cpu", weights_only=True)
+        except Exception as e:  # noqa: BLE001 - torch raises several kinds on foreign bytes
+            raise CheckpointError(f"cannot resume: {state_file} is not a training state "
+                                  f"xcontrol wrote ({type(e).__name__}: "
+                                  f"{str(e).splitlines()[0] if str(e) else ''})") from e
         history = list(meta.get("history", []))
         previous_wall = float(meta.get("wall_s", 0.0))
     else:

@@ -217,3 +217,14 @@ def test_cli_goals_check_and_run(tiny, tmp_path, capsys):
     assert main(["goals", "run", str(PICK_PLACE), "--robot", "kinova_gen3", "--out", str(out)]
                 + common) == 2
     assert "already exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("horizon", [1e300, 61.0])
+def test_an_absurd_horizon_is_refused_before_anything_is_allocated(tiny, horizon):
+    """A finite but huge horizon would allocate one rollout step per control period of it."""
+    with pytest.raises(GoalError, match=r"steps\[0\]\.horizon: must be at most 60"):
+        parse_goal_sequence([_reach(horizon=horizon)], "s.yaml:")
+    runners = runners_for("tiago_dual", checkpoint=tiny.latent, policy=tiny.policy)
+    runner = runners["RA"]
+    with pytest.raises(GoalError, match=r"horizon must be in \(0, 60\]"):
+        runner.run(runner.robot.home, [0.4, -0.3, -0.2], horizon, "body")

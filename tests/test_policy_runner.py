@@ -248,9 +248,9 @@ def test_fused_fast_path_equals_the_model(models):
     ([np.nan, 0.0, 0.0], 1.0, "body", "goal must be finite"),
     ([0.1, np.inf, 0.0], 1.0, "body", "goal must be finite"),
     ([0.1, 0.2], 1.0, "body", "goal must be 3 numbers"),
-    ([0.3, -0.3, 0.0], 0.0, "body", r"horizon must be finite and > 0 \[s\], got 0"),
-    ([0.3, -0.3, 0.0], -1.0, "body", "horizon must be finite and > 0"),
-    ([0.3, -0.3, 0.0], float("nan"), "body", "horizon must be finite and > 0"),
+    ([0.3, -0.3, 0.0], 0.0, "body", r"horizon must be in \(0, 60\] \[s\], got 0"),
+    ([0.3, -0.3, 0.0], -1.0, "body", r"horizon must be in \(0, 60\]"),
+    ([0.3, -0.3, 0.0], float("nan"), "body", r"horizon must be in \(0, 60\]"),
     ([0.3, -0.3, 0.0], 1.0, "table", "unknown goal frame 'table'; valid: body, base"),
     ([3.0, -0.3, 0.0], 1.0, "body", "unreachable: .* beyond the arm's reach"),
 ])

@@ -60,6 +60,9 @@ if TYPE_CHECKING:
 #: Gripper actions and the command value they set.
 GRIPPER_ACTIONS: dict[str, float] = {"open": 0.0, "close": 1.0}
 ON_FAILURE: tuple[str, ...] = ("stop", "continue")
+#: Longest goal horizon [s]: a reach takes seconds; a larger value is bad data (the rollout
+#: would allocate one step per control period of it).
+MAX_HORIZON_S = 60.0
 _REACH_KEYS = ("reach", "frame", "horizon", "arm", "hold", "tolerance")
 _GRIPPER_KEYS = ("gripper", "arm", "hold")
 _TOP_KEYS = ("name", "robot", "on_failure", "steps")
@@ -214,6 +217,9 @@ def _parse_step(i: int, raw: Any, where: str) -> Step:
     if "horizon" not in keys:
         raise GoalError(f"{at}.horizon: missing; a reach step needs a horizon > 0 [s]")
     horizon = _number(raw["horizon"], f"{at}.horizon", "[s]", positive=True)
+    if horizon > MAX_HORIZON_S:
+        raise GoalError(f"{at}.horizon: must be at most {MAX_HORIZON_S:g} [s], got "
+                        f"{raw['horizon']!r}")
     frame = raw.get("frame", "base")
     if not isinstance(frame, str) or not frame.strip():
         raise GoalError(f"{at}.frame: must be a frame name (base, body or a calibrated frame), "

@@ -76,6 +76,7 @@ from xcontrol.human.synthetic import minimum_jerk
 from xcontrol.model.latent import LatentSpaceModel
 from xcontrol.model.mlp import fused_steps, run_fused
 from xcontrol.model.policy import CVAEPolicy
+from xcontrol.policy.goals import MAX_HORIZON_S
 from xcontrol.representation.skeleton import ARM_BY_SIDE, ARM_KEYPOINTS, ARM_SEGMENTS
 from xcontrol.robots.keepout import arm_points, arm_rows, penetration
 from xcontrol.robots.model import RobotModel
@@ -1098,6 +1099,6 @@ def _horizon(horizon_s: Any) -> float:
         h = float(horizon_s)
     except (TypeError, ValueError) as e:
         raise GoalError(f"horizon must be a number > 0 [s], got {horizon_s!r}") from e
-    if not (math.isfinite(h) and h > 0.0):
-        raise GoalError(f"horizon must be finite and > 0 [s], got {horizon_s!r}")
+    if not (math.isfinite(h) and 0.0 < h <= MAX_HORIZON_S):
+        raise GoalError(f"horizon must be in (0, {MAX_HORIZON_S:g}] [s], got {horizon_s!r}")
     return h

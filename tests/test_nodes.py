@@ -114,6 +114,19 @@ def test_sequence_gate_accepts_restarts_and_refuses_replays():
     assert gate.map("b", 5, 0) == 4           # another sender has its own sequence
 
 
+def test_one_message_stamped_far_ahead_cannot_lock_a_sender_out():
+    gate = SequenceGate()
+    assert [gate.map("retarget", t, s) for t, s in ((10, 0), (20, 1))] == [0, 1]
+    assert gate.map("retarget", 2**63 - 1, 2**64 - 1) == 2        # the forged message
+    # The real stream goes on: refused until it is clearly a live stream of its own ...
+    got = [gate.map("retarget", 30 + 10 * k, 2 + k) for k in range(6)]
+    assert got[:2] == [2, 2] and got[2:] == [3, 4, 5, 6]
+    assert gate.resyncs == 1
+    # ... while an isolated replay of an old message is still refused.
+    assert gate.map("retarget", 15, 1) == 6
+    assert gate.map("retarget", 200, 9) == 7
+
+
 def test_driver_node_follows_targets_publishes_and_holds():
     drv = mock_driver()
     goal = KINOVA.home + np.array([0.05, -0.04, 0.03, 0.02, -0.05, 0.04, 0.06])

@@ -219,12 +219,20 @@ class SequenceGate:
     not above its last but ``t_ns`` newer than its last message): accepted as in order and
     counted in :attr:`restarts`. A duplicate, replay or reordered message: the current number
     again, which the host rejects as ``sequence``.
+
+    No single message can lock a sender out: one stamped far ahead (``seq`` 2^64 - 1, the
+    largest ``t_ns``) would make every later real message look old. Refused messages that form
+    a stream of their own (each newer than the one before in both ``t_ns`` and ``seq``) are
+    taken as the sender's live stream after :data:`RESYNC_AFTER` of them, and counted in
+    :attr:`resyncs`.
     """
 
     def __init__(self) -> None:
         self._last: dict[str, tuple[int, int]] = {}
+        self._refused: dict[str, tuple[int, int, int]] = {}
         self.value = -1
         self.restarts = 0
+        self.resyncs = 0
 
     def map(self, sender: str, t_ns: int, seq: int) -> int:
         """The host sequence number of one message.
@@ -237,13 +245,32 @@ class SequenceGate:
         last = self._last.get(sender)
         if last is not None and seq <= last[1]:
             if t_ns <= last[0]:
-                return max(self.value, 0)
-            self.restarts += 1
-            logger.info("sender %r restarted (seq %d after %d); accepting its new stream",
-                        sender, seq, last[1])
+                if not self._live(sender, t_ns, seq):
+                    return max(self.value, 0)
+                self.resyncs += 1
+                logger.warning("sender %r: %d messages in a row were older than one it sent "
+                               "before (seq %d): taking them as its live stream", sender,
+                               RESYNC_AFTER, last[1])
+            else:
+                self.restarts += 1
+                logger.info("sender %r restarted (seq %d after %d); accepting its new stream",
+                            sender, seq, last[1])
+        self._refused.pop(sender, None)
         self._last[sender] = (t_ns, seq)
         self.value += 1
         return self.value
+
+    def _live(self, sender: str, t_ns: int, seq: int) -> bool:
+        """Count a refused message; whether the refused ones now form a live stream."""
+        prev = self._refused.get(sender)
+        count = prev[2] + 1 if prev is not None and t_ns > prev[0] and seq > prev[1] else 1
+        self._refused[sender] = (t_ns, seq, count)
+        return count >= RESYNC_AFTER
+
+
+#: Refused messages in a row, each newer than the one before, after which a sender's stream is
+#: taken as live again (a single message stamped far ahead cannot lock the sender out).
+RESYNC_AFTER = 3
 
 
 #: Host status name -> RobotState name (DISCONNECTED depends on the connection, see module doc).

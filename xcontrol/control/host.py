@@ -9,8 +9,12 @@ sections:
 2. ``validate``: take the latest target from a one-value slot (never a queue;
    :meth:`DriverHost.set_target` is thread-safe and stamps the receive time on the host clock)
    and check it (:mod:`~xcontrol.control.validation`).
-3. ``shield``: clamp it into the position limits, reject teleport-like jumps and end-effector
-   positions outside their workspace boxes (:mod:`~xcontrol.control.safety`).
+3. ``shield``: clamp it into the position limits; project a step a little over the jump bound
+   (shortened along its direction) and a target a little outside the feasible set (the
+   robot's keep-out volumes and any workspace boxes: cut back to the feasible part of its
+   step); refuse teleports, deep exits and bad data (:mod:`~xcontrol.control.safety`).
+   Joints the backend does not command (:attr:`~xcontrol.control.driver.Driver.
+   commanded_joints`) follow their measured values.
 4. ``smooth``: follow it with Ruckig, or brake (:class:`~xcontrol.control.smoothing.Smoother`).
 5. ``send``: send the command, report what the driver applied (``on_applied``) and any status
    change (``on_status``).
@@ -26,6 +30,10 @@ Behaviour:
 * **Stale targets.** When the last valid target is older than ``command_timeout_s`` (receiver
   clock), the host decelerates to rest within the jerk limits (Ruckig velocity interface, target
   velocity 0) and reports STALE until a fresh valid target arrives.
+* **Projected targets** are applied as projected and counted (``projected``,
+  ``projected_jump``, ``projected_keep_out``). The jump reference is the previous accepted
+  target while following and the measured state after a hold; a teleport is judged against the
+  previous target as received, so one outlier does not move the reference.
 * **Rejected targets** (counted by reason in :attr:`DriverHost.rejected`) are never applied and
   do not refresh the watchdog: the robot keeps to the last valid target, then holds.
 * **E-stop** (:meth:`DriverHost.estop`): latched; the fastest stop the jerk limits allow, then

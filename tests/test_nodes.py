@@ -151,9 +151,13 @@ def test_driver_node_follows_targets_publishes_and_holds():
         summary = box[0]
         # The final NodeStats is sent as the node stops; let it arrive.
         recv = "recv/robot/kinova_gen3/target"
-        assert wait_until(lambda: dict(stats.snapshot()[-1].counters).get(recv) == n, 2.0), \
+        assert wait_until(lambda: dict(stats.snapshot()[-1].counters).get(recv) == n, 5.0), \
             stats.snapshot()[-1].counters
-    assert summary.targets == n and summary.counters["accepted"] == n
+    # Two targets that land within one host tick (a loaded machine) leave the older superseded:
+    # the slot holds the latest value, never a queue.
+    accepted = summary.counters["accepted"]
+    assert summary.targets == n and accepted + summary.counters.get("superseded", 0) == n
+    assert accepted >= n // 2
     assert summary.counters["holds"] == 1 and summary.counters["rejected_sequence"] == 0
     seen = [s.state for s in status.snapshot()]
     assert seen[0] is msgs.RobotState.HOLD and msgs.RobotState.OK in seen

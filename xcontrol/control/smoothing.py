@@ -90,7 +90,6 @@ class Smoother:
         inp.max_acceleration = limits.acceleration.tolist()
         inp.max_jerk = limits.jerk.tolist()
         inp.control_interface = ControlInterface.Position
-        inp.synchronization = Synchronization.No
         inp.target_velocity = [0.0] * n
         inp.target_acceleration = [0.0] * n
 

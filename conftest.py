@@ -1,5 +1,5 @@
-"""Shared pytest set-up for tests/ and sim_tests/. Real human motion lives in ../shared/data beside the clone (CI has it, a
-user's clone does not): tests that need it skip with a reason."""
+"""Shared pytest set-up for tests/ and sim_tests/. Real human motion lives in ../shared/data
+beside the clone (CI has it, a user's clone does not): tests that need it skip with a reason."""
 
 from __future__ import annotations
 

@@ -125,25 +125,23 @@ def test_restarts_solve_the_trials_over_tolerance_and_leave_the_others(models):
         RefineConfig(restarts=-1)
 
 
-def test_a_refined_path_stays_in_the_workspace_box_where_the_policy_path_did(models):
-    """The driver's shield refuses targets outside the arm's workspace box, so the refinement
-    never trades a path inside it for one that leaves it (it takes another final pose, or a
-    direct joint path from the start)."""
+def test_a_refined_or_direct_path_is_one_the_shield_takes_as_it_is(models):
+    """The driver's shield cuts back targets whose arm enters a keep-out volume, so the
+    refinement only takes a path (the ramped correction, or a direct joint path from the start)
+    whose every pose keeps the arm outside them; otherwise the policy's own path stays."""
     runner = _runner(models, robot="kinova_gen3")
     assert runner.workspace is not None
     q0, goals = _trials(runner, 24, seed=7)
     kinds = set()
     for q, g in zip(q0.double().numpy(), goals.double().numpy(), strict=True):
-        if not runner._inside(g[None]):
-            continue
         plain = runner.run(q, g, 1.0, validate=False)
         refined = runner.run(q, g, 1.0, validate=False, refine=True)
         kinds.add(refined.path)
         assert refined.error_m <= plain.error_m
         if refined.path == "policy":
             np.testing.assert_array_equal(refined.q, plain.q)
-        elif runner._inside(plain.ee):
-            assert runner._inside(refined.ee), refined.path
+        else:
+            assert runner._feasible(refined.q[1:]), refined.path
         assert refined.q[0].tolist() == q.tolist()
     assert "refined" in kinds or "direct" in kinds
 

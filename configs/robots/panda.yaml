@@ -47,7 +47,7 @@ limits:
     default: 9.0
     source: >-
       90 % of libfranka's rate limiter kMaxJointAcceleration (10 rad/s^2 minus kLimitEps,
-      rate_limiting.h; /work/shared/facts/reliability.md), so xcontrol stays inside the
+      rate_limiting.h), so xcontrol stays inside the
       limit libfranka enforces.
   jerk:
     default: 90.0

@@ -348,13 +348,7 @@ class Cia402Driver(Driver):
         if reason:
             self.refusals.append(reason)
             self._latch(reason)
-            held = self._held.copy()
-            held.setflags(write=False)
-            zeros = np.zeros_like(held)
-            zeros.setflags(write=False)
-            return AppliedCommand(t_s=cmd.t_s, q=held, dq=zeros, ddq=zeros, dt_s=cmd.dt_s,
-                                  status=cmd.status, target_seq=cmd.target_seq,
-                                  epoch=cmd.epoch, refused=reason)
+            return cmd.holding(self._held, reason)
         counts = np.rint(self._dir * (cmd.q - self._off) * self._cpr).astype(np.int64)
         try:
             for i in np.flatnonzero(counts != self._target):   # at rest nothing changes

@@ -653,10 +653,4 @@ class KinovaGen3Driver(Driver):
         self.speed_stops += 1
 
     def _holding(self, cmd: AppliedCommand, q: np.ndarray, *, refused: str) -> AppliedCommand:
-        held = np.array(q, dtype=np.float64)
-        held.setflags(write=False)
-        zeros = np.zeros_like(held)
-        zeros.setflags(write=False)
-        return AppliedCommand(t_s=cmd.t_s, q=held, dq=zeros, ddq=zeros, dt_s=cmd.dt_s,
-                              status=cmd.status, target_seq=cmd.target_seq, epoch=cmd.epoch,
-                              refused=refused)
+        return cmd.holding(q, refused)

@@ -132,13 +132,7 @@ class MockDriver(Driver):
             if not self._fault:
                 self._fault = reason
             self.refusals.append(reason)
-            held = self._last_cmd.copy()
-            held.setflags(write=False)
-            zeros = np.zeros_like(held)
-            zeros.setflags(write=False)
-            return AppliedCommand(t_s=cmd.t_s, q=held, dq=zeros, ddq=zeros, dt_s=cmd.dt_s,
-                                  status=cmd.status, target_seq=cmd.target_seq,
-                                  epoch=cmd.epoch, refused=reason)
+            return cmd.holding(self._last_cmd, reason)
         self._pipe_i = (self._pipe_i + 1) % self._pipe.shape[0]
         self._pipe[self._pipe_i] = cmd.q
         self._last_cmd[:] = cmd.q

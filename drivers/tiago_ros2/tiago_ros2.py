@@ -554,14 +554,7 @@ class TiagoRos2Driver(Driver):
                 self._fault = reason
         self.refusals.append(reason)
         logger.error("tiago_ros2: refused a command: %s", reason)
-        held = st.q if st is not None else np.zeros(self.limits.dof)
-        zeros = np.zeros(self.limits.dof)
-        zeros.setflags(write=False)
-        held = held.copy()
-        held.setflags(write=False)
-        return AppliedCommand(t_s=cmd.t_s, q=held, dq=zeros, ddq=zeros, dt_s=cmd.dt_s,
-                              status=cmd.status, target_seq=cmd.target_seq, epoch=cmd.epoch,
-                              refused=reason)
+        return cmd.holding(st.q if st is not None else np.zeros(self.limits.dof), reason)
 
     def _held(self, cmd: AppliedCommand, measured: np.ndarray) -> AppliedCommand:
         h = self._hold_index

@@ -2,7 +2,7 @@
 
 Batched: pytorch-kinematics over the pruned keypoint chains, float32, no grad, median of
 repeated calls at a fixed batch size. Single pose: the numpy real-time path, median per call.
-Targets (issue 2): >= 100,000 poses/s batched for an arm chain; <= 50 us per single pose.
+Targets: >= 100,000 poses/s batched for an arm chain; <= 50 us per single pose.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ It also counts the floating-point operations of one step (``torch.utils.flop_cou
 times a large float32 matrix product at the same thread count: their ratio, times the steps, is
 the compute floor, the wall time if every operation ran at that rate. A floor above a target
 means no code change meets it on this CPU; only a cheaper recipe or a faster CPU does.
-Targets (issue 3): the default config trains in <= 45 min and ``add-robot`` runs in <= 10 min
+Targets: the default config trains in <= 45 min and ``add-robot`` runs in <= 10 min
 on a 2-core CPU.
 """
 

@@ -138,6 +138,15 @@ class AppliedCommand:
     epoch: int = 0
     refused: str = ""
 
+    def holding(self, q: np.ndarray, refused: str = "") -> AppliedCommand:
+        """This command as a backend that holds at ``q`` (n,) at rest applied it (a refusal
+        with its reason, or a backend that sends nothing), with read-only copies."""
+        held = frozen_array(q)
+        zeros = frozen_array(np.zeros_like(held))
+        return AppliedCommand(t_s=self.t_s, q=held, dq=zeros, ddq=zeros, dt_s=self.dt_s,
+                              status=self.status, target_seq=self.target_seq,
+                              epoch=self.epoch, refused=refused)
+
 
 @dataclass(frozen=True, slots=True)
 class LimitHit:

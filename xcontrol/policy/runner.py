@@ -896,19 +896,6 @@ class PolicyRunner:
                 return ("direct", *got)
         return None
 
-    def _inside(self, ee: np.ndarray) -> bool:
-        """Whether every (n, 3) end-effector point [m] (body frame) is where the end effector
-        may go: inside the arm's workspace box and outside the keep-out volumes (always true
-        without either)."""
-        if self.workspace is None:
-            return True
-        box_lo, box_hi, ko_lo, ko_hi, _ = self.workspace
-        for lo, hi in zip(box_lo, box_hi, strict=True):
-            if not np.all((ee >= lo - 1e-9) & (ee <= hi + 1e-9)):
-                return False
-        depth, _, _ = penetration(np.asarray(ee, dtype=np.float64).reshape(-1, 3), ko_lo, ko_hi)
-        return bool(np.all(depth <= 0.0))
-
     def _feasible(self, q: np.ndarray) -> bool:
         """Whether every pose of ``q`` (m, dof) is one the driver's shield takes as it is: each
         arm point (elbow, mid-forearm, wrist, hand tip) outside the keep-out volumes, and the

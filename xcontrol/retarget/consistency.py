@@ -184,6 +184,7 @@ class TargetFollower:
         self.velocity = v
         self.home = np.asarray(m.home, dtype=np.float64)  # type: ignore[attr-defined]
         self.prev: np.ndarray | None = None
+        self._goal = np.zeros((0, 3))     # the current frame's keypoint goal (set by step)
         #: Frames whose step was shortened to the velocity bound, and cut back for keep-out.
         self.shortened = 0
         self.cut = 0
@@ -203,6 +204,8 @@ class TargetFollower:
         q_lat = np.asarray(q_lat, dtype=np.float64)
         if self.idx.size == 0:
             return q_lat.copy()
+        # The latent output's keypoints: the goal of every solve of this frame, computed once.
+        self._goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore
         if self.prev is None:
             q = self._solve(q_lat, q_lat, q_lat, step_weight=0.0, iterations=_PUSH_ITERS)
             if self.keep_out and self._depth(q) > 0.0:
@@ -220,7 +223,7 @@ class TargetFollower:
         lo = np.maximum(self.lower, prev - bound)
         hi = np.minimum(self.upper, prev + bound)
         prior, kp_scale = self._recovery(prev, q_lat)
-        goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
+        goal = self._goal
         # Candidate A stays on the previous branch; candidate B starts from the point of the
         # step box nearest the latent output (its branch, as far as the robot can go in dt).
         # B wins only if it is clearly closer in keypoints: a latent branch swap with the same
@@ -290,7 +293,7 @@ class TargetFollower:
         if self.keep_out and self._depth(q_lat) > 0.0:
             return cfg.prior_weight, 1.0   # the latent pose is infeasible: a gap is expected
         a = self.model.keypoints_single(prev)[self.kp_rows]  # type: ignore[attr-defined]
-        b = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
+        b = self._goal
         err = float(np.linalg.norm(a - b, axis=1).max()) if len(a) else 0.0
         f = min(max((err - cfg.recover_start_m) / (cfg.recover_full_m - cfg.recover_start_m),
                     0.0), 1.0)
@@ -306,7 +309,7 @@ class TargetFollower:
         return float(depth.max()) if depth.size else 0.0
 
     def _solve(self, start: np.ndarray, q_lat: np.ndarray, prev: np.ndarray, *,
-               step_weight: float, keypoints: bool = True, fixed: np.ndarray | None = None,
+               step_weight: float, fixed: np.ndarray | None = None,
                lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                prior: float | None = None, iterations: int | None = None,
                push_gain: float = 1.0, kp_scale: float = 1.0) -> np.ndarray:
@@ -314,16 +317,16 @@ class TargetFollower:
         (less the ``fixed`` ones), from ``start``, each iterate clamped into ``[lower, upper]``
         (default: the position limits) and kept only if it lowers the objective (the keep-out
         term is one-sided, so a plain Gauss-Newton step can overshoot across a boundary and
-        back); ``keypoints=False``: the keep-out push alone; ``push_gain`` multiplies the
-        keep-out weight (a second pass where the first left a point inside)."""
+        back); ``push_gain`` multiplies the keep-out weight (a second pass where the first
+        left a point inside)."""
         cfg = self.cfg
         idx = self.idx if fixed is None else self.idx[~fixed[self.idx]]
         if idx.size == 0:
             return start.copy()
         lower = self.lower if lower is None else lower
         upper = self.upper if upper is None else upper
-        goal = self.model.keypoints_single(q_lat)[self.kp_rows]  # type: ignore[attr-defined]
-        w_kp2 = (kp_scale * cfg.keypoint_weight) ** 2 if keypoints else 0.0
+        goal = self._goal
+        w_kp2 = (kp_scale * cfg.keypoint_weight) ** 2
         w_s2 = step_weight ** 2
         w_p2 = (cfg.prior_weight if prior is None else prior) ** 2
         w_ko2 = (push_gain * cfg.keep_out_weight) ** 2
